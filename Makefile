@@ -1,0 +1,26 @@
+# Two commands do all set-up on a fresh machine: `make train` and `make test`.
+# Each creates the virtual environment in .venv/ and installs what it needs.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: test train venv clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)
+	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q
+
+# RESUME=<run dir> continues a run exactly where it stopped.
+train: $(STAMP)
+	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m lehpa_mjx.train $(if $(RESUME),--resume $(RESUME),)
+
+clean:
+	rm -rf $(VENV)

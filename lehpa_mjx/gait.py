@@ -1,0 +1,361 @@
+"""The human reference gait: one right stride as a periodic Fourier series (SPEC section 2).
+
+Data: OpenSim gait10dof18musc, subject01 walking (models/gait/README.md). One
+right stride runs from a right heel strike to the next (vertical GRF of the
+right foot rising above 20 N); phase 0 = right heel strike, phase in cycles.
+
+Model joints, `JOINT_NAMES`, all in radians. MuJoCo world: x forward, z up,
+y = z x x to the walker's left; every hinge rotates about the y axis, and a
+positive rotation about +y turns +z towards +x (pitches a body forward).
+
+- trunk_pitch (pelvis and head-arms-trunk as one rigid segment, OpenSim
+  lumbar_extension is not used): + = forward lean = +y rotation of the trunk
+  in the world. trunk_pitch = -(pelvis_tilt - mean(pelvis_tilt)), the mean
+  taken over the stride, since OpenSim pelvis_tilt + = backward (nose-up) and
+  the trunk is to be level on average.
+- hip_r, hip_l: + = flexion (thigh swings forward) = -y rotation of the thigh
+  relative to the trunk. hip = hip_flexion + mean(pelvis_tilt): the offset
+  taken out of the trunk goes into both hips, so that each thigh keeps its
+  world orientation, thigh world y-angle = trunk_pitch - hip
+  (= -(pelvis_tilt + hip_flexion), independent of the offset).
+- knee_r, knee_l: + = flexion = +y rotation of the shank relative to the
+  thigh (shank world = thigh world + knee). knee = -knee_angle, because
+  OpenSim knee_angle is negative in flexion.
+- ankle_r, ankle_l: + = dorsiflexion (toes up) = -y rotation of the foot
+  relative to the shank (foot world = shank world - ankle). ankle = ankle_angle.
+
+So a MuJoCo hinge whose qpos equals these angles has axis +y (trunk, knees)
+or -y (hips, ankles).
+
+The recorded stride lasts about 1.234 s. Other walking speeds stretch it in
+time: period T in [constants.PERIOD_MIN_S, constants.PERIOD_MAX_S], speed label
+constants.speed_kmh_from_period(T), phase = phase0 + t / T.
+
+Run `python -m lehpa_mjx.gait --out DIR` for DIR/reference_gait.png.
+"""
+
+import argparse
+import pathlib
+from typing import NamedTuple
+
+import flax.struct
+import jax.numpy as jnp
+import numpy as np
+from scipy import interpolate
+
+from lehpa_mjx import constants
+
+JOINT_NAMES = ("trunk_pitch", "hip_r", "knee_r", "ankle_r", "hip_l", "knee_l", "ankle_l")
+NUM_JOINTS = len(JOINT_NAMES)
+
+IK_FILE = "subject01_walk_IK.mot"
+GRF_FILE = "subject01_walk_grf.mot"
+
+# The sign mapping, the one place: model angle = sign * OpenSim coordinate
+# + tilt_coeff * mean(pelvis_tilt over the stride), degrees before conversion.
+# (model joint, OpenSim IK column, sign, tilt_coeff)
+SIGN_TABLE = (
+    ("trunk_pitch", "pelvis_tilt", -1.0, 1.0),
+    ("hip_r", "hip_flexion_r", 1.0, 1.0),
+    ("knee_r", "knee_angle_r", -1.0, 0.0),
+    ("ankle_r", "ankle_angle_r", 1.0, 0.0),
+    ("hip_l", "hip_flexion_l", 1.0, 1.0),
+    ("knee_l", "knee_angle_l", -1.0, 0.0),
+    ("ankle_l", "ankle_angle_l", 1.0, 0.0),
+)
+assert tuple(row[0] for row in SIGN_TABLE) == JOINT_NAMES
+
+# Which GRF columns are which foot. OpenSim y is vertical. `ground_force_*` is
+# the RIGHT foot and `1_ground_force_*` the LEFT: at the instant
+# ground_force_vy rises above 20 N (0.618 s) the IK data show the right hip
+# flexed (+13 deg), the right knee straight and the left hip extended
+# (-28 deg), i.e. a right heel strike with the left leg trailing; at the rise
+# of 1_ground_force_vy (1.247 s) the legs are the other way round. This is
+# also the usual OpenSim external-loads setup for these files (ground_force_
+# on calcn_r, 1_ground_force_ on calcn_l). `stride_data` re-checks the hip
+# part of this at load time.
+RIGHT_VERTICAL_GRF = "ground_force_vy"
+LEFT_VERTICAL_GRF = "1_ground_force_vy"
+CONTACT_THRESHOLD_N = 20.0  # foot on the ground while its vertical GRF exceeds this
+
+STRIDE_SAMPLES = 100  # phase grid of the resampled stride, k / 100, k = 0..99
+# 8 harmonics: fit RMS error against the (drift-corrected) stride <= 0.23 deg
+# for every joint; 6 would leave 0.68 deg at the right ankle, and more only
+# adds small, high-frequency terms to the accelerations.
+DEFAULT_HARMONICS = 8
+
+
+@flax.struct.dataclass
+class GaitSeries:
+    """Truncated Fourier series of the joint angles over phase, radians.
+
+    q(phase) = mean + sum_k cos[k-1] cos(2 pi k phase) + sin[k-1] sin(2 pi k phase).
+    """
+
+    mean: jnp.ndarray  # (7,)
+    cos: jnp.ndarray  # (H, 7)
+    sin: jnp.ndarray  # (H, 7)
+
+    @property
+    def n_harmonics(self) -> int:
+        return self.cos.shape[0]
+
+
+class StrideData(NamedTuple):
+    """One right stride of the data, resampled over phase, model convention (host-side numpy)."""
+
+    phase: np.ndarray  # (N,) k / N, phase 0 = right heel strike
+    angles_rad: np.ndarray  # (N, 7) after removing the end mismatch: what the series is fitted to
+    raw_angles_rad: np.ndarray  # (N, 7) before removing it
+    end_gap_rad: np.ndarray  # (7,) raw angle at phase 1 minus raw angle at phase 0
+    heel_strike_s: tuple  # (start, end) of the stride in the recording, s
+    events: dict  # gait event name -> phase in (0, 1), from the GRF
+
+
+def read_mot(path) -> tuple[tuple[str, ...], np.ndarray]:
+    """Read an OpenSim .mot/.sto file: header up to `endheader`, column names, table.
+
+    Returns (column names, (rows, columns) float64 array).
+    """
+    lines = pathlib.Path(path).read_text().splitlines()
+    try:
+        end = next(i for i, line in enumerate(lines) if line.strip().lower() == "endheader")
+    except StopIteration:
+        raise ValueError(f"{path}: no 'endheader' line") from None
+    names = tuple(lines[end + 1].split())
+    rows = [line.split() for line in lines[end + 2:] if line.strip()]
+    table = np.array(rows, dtype=np.float64)
+    if table.ndim != 2 or table.shape[1] != len(names):
+        raise ValueError(f"{path}: {len(names)} column names but a table of shape {table.shape}")
+    return names, table
+
+
+def _column(names, table, name) -> np.ndarray:
+    return table[:, names.index(name)]
+
+
+def _crossings_s(time_s, force_n, rising: bool) -> np.ndarray:
+    """Times at which `force_n` crosses CONTACT_THRESHOLD_N, linearly interpolated between samples."""
+    above = force_n > CONTACT_THRESHOLD_N
+    k = np.flatnonzero(above[1:] & ~above[:-1]) if rising else np.flatnonzero(~above[1:] & above[:-1])
+    f0, f1 = force_n[k], force_n[k + 1]
+    return time_s[k] + (CONTACT_THRESHOLD_N - f0) / (f1 - f0) * (time_s[k + 1] - time_s[k])
+
+
+def _paths(ik_path, grf_path) -> tuple[pathlib.Path, pathlib.Path]:
+    ik = pathlib.Path(ik_path) if ik_path is not None else constants.GAIT_DIR / IK_FILE
+    grf = pathlib.Path(grf_path) if grf_path is not None else constants.GAIT_DIR / GRF_FILE
+    return ik, grf
+
+
+def stride_data(ik_path=None, grf_path=None, n_samples: int = STRIDE_SAMPLES) -> StrideData:
+    """The first full right stride of the recording, resampled to `n_samples` phases in [0, 1)."""
+    ik_file, grf_file = _paths(ik_path, grf_path)
+    grf_names, grf = read_mot(grf_file)
+    grf_t = _column(grf_names, grf, "time")
+    right_fz = _column(grf_names, grf, RIGHT_VERTICAL_GRF)
+    left_fz = _column(grf_names, grf, LEFT_VERTICAL_GRF)
+    strikes = _crossings_s(grf_t, right_fz, rising=True)
+    if len(strikes) < 2:
+        raise ValueError(f"{grf_file}: fewer than two right heel strikes")
+    t0, t1 = float(strikes[0]), float(strikes[1])
+
+    ik_names, ik = read_mot(ik_file)
+    ik_t = _column(ik_names, ik, "time")
+    opensim_deg = np.stack([_column(ik_names, ik, row[1]) for row in SIGN_TABLE], axis=1)
+    # The 60 Hz IK samples do not fall on the phase grid: a cubic spline through
+    # them is exact at the samples and smooth in between.
+    spline = interpolate.CubicSpline(ik_t, opensim_deg, axis=0)
+    phase = np.arange(n_samples) / n_samples
+    at = spline(t0 + (t1 - t0) * np.append(phase, 1.0))  # (N + 1, 7), last row at phase 1
+
+    columns = [row[1] for row in SIGN_TABLE]
+    tilt_mean_deg = at[:-1, columns.index("pelvis_tilt")].mean()  # mean(pelvis_tilt over the stride)
+    sign = np.array([row[2] for row in SIGN_TABLE])
+    tilt_coeff = np.array([row[3] for row in SIGN_TABLE])
+    model = np.deg2rad(sign * at + tilt_coeff * tilt_mean_deg)
+
+    right_hip, left_hip = JOINT_NAMES.index("hip_r"), JOINT_NAMES.index("hip_l")
+    if not model[0, right_hip] > model[0, left_hip]:
+        raise ValueError("at the right heel strike the right hip should lead the left: GRF feet swapped?")
+
+    # The recorded stride does not close exactly (angle at phase 1 != at phase 0,
+    # up to 3 deg at the left ankle). Remove that gap with a drift linear in
+    # phase, gap * (phase - mean(phase grid)): it makes the corrected end value
+    # equal the start value and leaves the stride mean (hence the trunk's zero
+    # mean) unchanged; the Fourier fit then sees a continuous periodic signal.
+    raw = model[:-1]
+    gap = model[-1] - model[0]
+    corrected = raw - np.outer(phase - phase.mean(), gap)
+
+    def in_stride(times):
+        times = times[(times > t0) & (times < t1)]
+        return float((times[0] - t0) / (t1 - t0)) if len(times) else float("nan")
+
+    events = {
+        "left_toe_off": in_stride(_crossings_s(grf_t, left_fz, rising=False)),
+        "left_heel_strike": in_stride(_crossings_s(grf_t, left_fz, rising=True)),
+        "right_toe_off": in_stride(_crossings_s(grf_t, right_fz, rising=False)),
+    }
+    return StrideData(phase, corrected, raw, gap, (t0, t1), events)
+
+
+def _design(phase, n_harmonics: int) -> np.ndarray:
+    """[1, cos(2 pi k phase), sin(2 pi k phase)], k = 1..H: (N, 1 + 2H)."""
+    arg = 2.0 * np.pi * np.outer(phase, np.arange(1, n_harmonics + 1))
+    return np.concatenate([np.ones((len(phase), 1)), np.cos(arg), np.sin(arg)], axis=1)
+
+
+def fit_series(phase, angles_rad, n_harmonics: int) -> GaitSeries:
+    """Least-squares truncated Fourier series through (phase, angles) samples."""
+    if not 2 * n_harmonics + 1 <= len(phase):
+        raise ValueError(f"{n_harmonics} harmonics need at least {2 * n_harmonics + 1} samples")
+    coeffs, *_ = np.linalg.lstsq(_design(phase, n_harmonics), angles_rad, rcond=None)
+    h = n_harmonics
+    return GaitSeries(
+        mean=jnp.asarray(coeffs[0], jnp.float32),
+        cos=jnp.asarray(coeffs[1:h + 1], jnp.float32),
+        sin=jnp.asarray(coeffs[h + 1:], jnp.float32),
+    )
+
+
+def load_reference_gait(n_harmonics: int = DEFAULT_HARMONICS, ik_path=None, grf_path=None) -> GaitSeries:
+    """The reference gait series fitted to the first right stride of the data files."""
+    stride = stride_data(ik_path, grf_path)
+    return fit_series(stride.phase, stride.angles_rad, n_harmonics)
+
+
+def fit_rms_error_rad(series: GaitSeries, stride: StrideData, raw: bool = False) -> np.ndarray:
+    """RMS of series minus data over the stride, per joint, (7,) rad; `raw`: before gap removal."""
+    data = stride.raw_angles_rad if raw else stride.angles_rad
+    fitted = np.asarray(angles_at_phase(series, jnp.asarray(stride.phase, jnp.float32)))
+    return np.sqrt(np.mean((fitted - data) ** 2, axis=0))
+
+
+def _series_terms(series: GaitSeries, phase):
+    """Returns (w (H,), cos(w phase) (..., H), sin(w phase) (..., H)), w = 2 pi k rad/cycle."""
+    dtype = series.mean.dtype
+    phase = jnp.asarray(phase, dtype)
+    phase = phase - jnp.floor(phase)  # in [0, 1): keeps float32 arguments small
+    w = 2.0 * jnp.pi * jnp.arange(1, series.n_harmonics + 1, dtype=dtype)
+    arg = phase[..., None] * w
+    return w, jnp.cos(arg), jnp.sin(arg)
+
+
+def angles_at_phase(series: GaitSeries, phase) -> jnp.ndarray:
+    """Joint angles (..., 7) rad at `phase` (cycles, any real, period 1; any shape)."""
+    _, c, s = _series_terms(series, phase)
+    return series.mean + c @ series.cos + s @ series.sin
+
+
+def angles_rates_accels(series: GaitSeries, time_s, period_s, phase0):
+    """Angles (rad), rates (rad/s) and accelerations (rad/s^2) of the gait at `time_s`.
+
+    phase = phase0 + time_s / period_s; qd = f'(phase) / T, qdd = f''(phase) / T^2,
+    differentiated analytically. Scalar arguments give (7,) each; period_s is
+    meant to lie in [constants.PERIOD_MIN_S, constants.PERIOD_MAX_S] (not clipped).
+    """
+    period_s = jnp.asarray(period_s, series.mean.dtype)
+    phase = phase0 + time_s / period_s
+    w, c, s = _series_terms(series, phase)
+    q = series.mean + c @ series.cos + s @ series.sin
+    dq_dphase = (s * -w) @ series.cos + (c * w) @ series.sin  # rad/cycle
+    d2q_dphase2 = (c * -(w**2)) @ series.cos + (s * -(w**2)) @ series.sin  # rad/cycle^2
+    period = period_s[..., None]
+    return q, dq_dphase / period, d2q_dphase2 / period**2
+
+
+def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.Path:
+    """Draw one gait cycle, series as lines and data as dots, degrees, to `path` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import lines, patches
+
+    stride = stride_data()
+    series = fit_series(stride.phase, stride.angles_rad, n_harmonics)
+    rms_deg = np.rad2deg(fit_rms_error_rad(series, stride))
+    fine = np.linspace(0.0, 1.0, 501)
+    fitted_deg = np.rad2deg(np.asarray(angles_at_phase(series, jnp.asarray(fine, jnp.float32))))
+    data_deg = np.rad2deg(stride.angles_rad)
+    pct, fine_pct = 100.0 * stride.phase, 100.0 * fine
+    j = JOINT_NAMES.index
+    right, left = "tab:green", "tab:red"
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8), sharex=True)
+    panels = (
+        (axes[0, 0], "Trunk", "Trunk pitch [deg]\n(+ forward lean)", (("trunk_pitch", "k"),)),
+        (axes[0, 1], "Hip", "Hip [deg]\n(+ flexion, - extension)", (("hip_r", right), ("hip_l", left))),
+        (axes[1, 0], "Knee", "Knee [deg]\n(+ flexion)", (("knee_r", right), ("knee_l", left))),
+        (axes[1, 1], "Ankle", "Ankle [deg]\n(+ dorsiflexion, - plantarflexion)",
+         (("ankle_r", right), ("ankle_l", left))),
+    )
+    event_labels = {"left_toe_off": "LTO", "left_heel_strike": "LHS", "right_toe_off": "RTO"}
+    for ax, title, ylabel, curves in panels:
+        ax.axvspan(100.0 * stride.events["right_toe_off"], 100.0, color="0.93", zorder=0)
+        for name in event_labels:
+            ax.axvline(100.0 * stride.events[name], color="0.5", lw=0.8, ls=":")
+        for joint, color in curves:
+            ax.plot(fine_pct, fitted_deg[:, j(joint)], color=color, lw=1.8)
+            ax.plot(pct, data_deg[:, j(joint)], "o", color=color, ms=2.8, alpha=0.55, mec="none")
+        errors = ", ".join(f"{joint.split('_')[-1].upper()} {rms_deg[j(joint)]:.2f}" for joint, _ in curves)
+        ax.set_title(f"{title}  (fit RMS error {errors} deg)" if len(curves) > 1
+                     else f"{title}  (fit RMS error {rms_deg[j(curves[0][0])]:.2f} deg)", fontsize=10, pad=14)
+        ax.axhline(0.0, color="0.3", lw=0.6)
+        ax.set_ylabel(ylabel)
+        ax.set_xlim(0.0, 100.0)
+        ax.grid(alpha=0.3)
+        top = ax.get_ylim()[1]
+        for name, label in event_labels.items():
+            ax.text(100.0 * stride.events[name], top, label,
+                    ha="center", va="bottom", fontsize=7.5, color="0.35")
+    for ax in axes[1]:
+        ax.set_xlabel("% of gait cycle (0 = right heel strike)")
+    handles = [
+        lines.Line2D([], [], color=right, lw=1.8, label="right leg"),
+        lines.Line2D([], [], color=left, lw=1.8, label="left leg"),
+        lines.Line2D([], [], color="k", lw=1.8, label="trunk"),
+        lines.Line2D([], [], color="0.4", lw=1.8, label=f"Fourier series, {series.n_harmonics} harmonics"),
+        lines.Line2D([], [], color="0.4", ls="none", marker="o", ms=4, alpha=0.6,
+                     label="data (resampled, end mismatch removed)"),
+        patches.Patch(color="0.93", label="right swing"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=8.5, frameon=False)
+    t0, t1 = stride.heel_strike_s
+    fast, slow = constants.PERIOD_MIN_S, constants.PERIOD_MAX_S
+    fig.suptitle(
+        f"Reference gait: OpenSim subject01 walk, one right stride {t0:.3f}-{t1:.3f} s ({t1 - t0:.3f} s)\n"
+        f"LTO / LHS / RTO: left toe-off, left heel strike, right toe-off (vertical GRF crossing "
+        f"{CONTACT_THRESHOLD_N:.0f} N). In simulation the cycle is stretched to T = {fast:.3f}-{slow:.3f} s "
+        f"({constants.speed_kmh_from_period(fast):.1f}-{constants.speed_kmh_from_period(slow):.1f} km/h)",
+        fontsize=9.5,
+    )
+    fig.tight_layout(rect=(0, 0.04, 1, 0.96))
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=pathlib.Path, default=constants.RESULTS_DIR, help="output folder")
+    parser.add_argument("--harmonics", type=int, default=DEFAULT_HARMONICS)
+    args = parser.parse_args(argv)
+    stride = stride_data()
+    series = fit_series(stride.phase, stride.angles_rad, args.harmonics)
+    rms = np.rad2deg(fit_rms_error_rad(series, stride))
+    rms_raw = np.rad2deg(fit_rms_error_rad(series, stride, raw=True))
+    t0, t1 = stride.heel_strike_s
+    print(f"right stride {t0:.4f} s to {t1:.4f} s ({t1 - t0:.4f} s), {series.n_harmonics} harmonics")
+    print(f"{'joint':12s} {'fit RMS deg':>11s} {'vs raw deg':>10s} {'end gap deg':>11s}")
+    for k, name in enumerate(JOINT_NAMES):
+        print(f"{name:12s} {rms[k]:11.3f} {rms_raw[k]:10.3f} {np.rad2deg(stride.end_gap_rad[k]):11.3f}")
+    print("events (phase):", {k: round(v, 3) for k, v in stride.events.items()})
+    print(plot_reference_gait(args.out / "reference_gait.png", args.harmonics))
+
+
+if __name__ == "__main__":
+    main()

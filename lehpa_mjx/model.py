@@ -1,0 +1,393 @@
+"""MJCF of the wearer, the exoskeleton and the scene, generated with mujoco.MjSpec.
+
+Everything moves in the sagittal x-z plane (x forward, z up); every hinge
+turns about the world y axis. Sign conventions, shared by both models and by
+the reference gait (`lehpa_mjx.gait`):
+  pitch  + = forward lean of the trunk      (hinge axis +y)
+  hip    + = flexion, knee moves forward    (hinge axis -y)
+  knee   + = flexion, foot moves backward   (hinge axis +y)
+  ankle  + = dorsiflexion, toes move up     (hinge axis -y)
+The root of each model is the trunk at the hip centre, on slides x and z
+and the pitch hinge; the human's root pose is its hip centre.
+
+Segment frames: each thigh/shank/foot body frame has its origin at its
+proximal joint, +z along the long axis towards the proximal joint (up when
+standing) and +x forward. The HEI components are taken on these axes
+(F_n along +x, F_t along +z; back F_S along the exo trunk +x, F_V along +z).
+
+Wearer: stature fractions (Drillis & Contini, tabulated by Winter) and de
+Leva (1996) segment parameters, `models/anthropometry/`. Only the human's
+segment masses and centres of mass enter the hybrid dynamics (its joints are
+prescribed, its root translation obeys the centre-of-mass equation); its
+inertias are given for completeness. Exoskeleton: `ExoDesign`, the one place
+for its masses and dimensions.
+
+`python -m lehpa_mjx.model [--stature M --mass KG] [--out DIR]` writes
+human.xml, exo.xml and scene.xml (default: the committed files in models/).
+"""
+
+import argparse
+import csv
+import dataclasses
+import pathlib
+
+import mujoco
+import numpy as np
+
+from lehpa_mjx import constants
+
+ANTHROPOMETRY_CSV = constants.MODELS_DIR / "anthropometry" / "deleva1996_male.csv"
+
+# Segment lengths and heights as fractions of stature H (Drillis & Contini, as
+# tabulated by Winter, Biomechanics and Motor Control of Human Movement).
+STATURE_FRACTIONS = {
+    "thigh": 0.245,
+    "shank": 0.246,
+    "foot_length": 0.152,
+    "ankle_height": 0.039,
+    "hip_height": 0.530,
+    "shoulder_height": 0.818,
+    "foot_width": 0.055,
+    "upper_arm": 0.186,
+    "forearm": 0.146,
+    "hand": 0.108,
+}
+HEEL_BEHIND_ANKLE_FRACTION = 0.2  # of foot length; the rest of the foot is ahead
+# The toe attachment and the exo's rigid sole plate end at the metatarsal heads
+# (the ball of the foot), 0.72 of the foot length from the heel: the toes stay
+# free to bend. A plate to the toe tip scuffs the floor in late swing.
+BALL_FRACTION = 0.72
+HUMAN_HIP_HALF_WIDTH_FRACTION = 0.05  # of stature, lateral offset of each hip (visual)
+NATIVE_CONTACT_RADIUS_M = 0.005  # sphere at each contact point, bottom on the sole
+
+_HINGE_AXIS = {  # see the module docstring
+    "pitch": (0.0, 1.0, 0.0),
+    "hip": (0.0, -1.0, 0.0),
+    "knee": (0.0, 1.0, 0.0),
+    "ankle": (0.0, -1.0, 0.0),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Wearer:
+    """The human: stature and body mass (default GB 10000-1988 P50 male)."""
+
+    stature_m: float = constants.DEFAULT_STATURE_M
+    body_mass_kg: float = constants.DEFAULT_BODY_MASS_KG
+
+    def __post_init__(self):
+        if not 1.2 <= self.stature_m <= 2.2:
+            raise ValueError(f"stature_m={self.stature_m} outside [1.2, 2.2] m")
+        if not 30.0 <= self.body_mass_kg <= 150.0:
+            raise ValueError(f"body_mass_kg={self.body_mass_kg} outside [30, 150] kg")
+
+    def length(self, name: str) -> float:
+        return STATURE_FRACTIONS[name] * self.stature_m
+
+
+@dataclasses.dataclass(frozen=True)
+class ExoDesign:
+    """Masses and dimensions of the exoskeleton (the paper's CAD values are not
+    published; these are plausible values for a load-carrying LEHPA).
+
+    Thigh and shank lengths always match the wearer's; positions are in the
+    trunk frame at the hip centre (x forward, z up).
+    """
+
+    # Backboard, waist, payload, control unit and battery as one body.
+    trunk_mass_kg: float = 30.0
+    trunk_com_m: tuple = (-0.08, 0.20)  # payload close behind the wearer's back
+    trunk_radius_of_gyration_m: float = 0.20
+    thigh_mass_kg: float = 3.0
+    shank_mass_kg: float = 2.5
+    foot_mass_kg: float = 1.5
+    link_com_fraction: float = 0.5  # thigh/shank centre of mass, from the proximal joint
+    link_radius_of_gyration_fraction: float = 0.3  # of link length
+    sole_thickness_m: float = 0.01  # exo foot plate under the wearer's sole
+    back_cuff_m: tuple = (-0.12, 0.25)  # back interface on the wearer's back
+    thigh_cuff_fraction: float = 0.5  # of thigh length below the hip
+    shank_cuff_fraction: float = 0.5  # of shank length below the knee
+    contact_points_per_row: int = 3  # heel to toe; two rows (left and right edge)
+    hip_torque_limit_nm: float = 150.0
+    knee_torque_limit_nm: float = 150.0
+    lateral_offset_m: float = 0.06  # exo legs outside the wearer's legs (visual only)
+
+    @property
+    def mass_kg(self) -> float:
+        return self.trunk_mass_kg + 2 * (self.thigh_mass_kg + self.shank_mass_kg + self.foot_mass_kg)
+
+
+def load_deleva() -> dict:
+    """de Leva (1996) male table: name -> dict(mass, com, rg_sag) fractions."""
+    with open(ANTHROPOMETRY_CSV, newline="") as f:
+        rows = {r["Segment"]: r for r in csv.DictReader(f)}
+    return {
+        name: {"mass": float(r["Mass"]), "com": float(r["CM Long"]), "rg": float(r["Rg Sag"])}
+        for name, r in rows.items()
+    }
+
+
+def _point_mass_inertia(parts):
+    """Combine (mass, (x, z), own sagittal inertia) parts: mass, CoM, inertia about CoM."""
+    mass = sum(p[0] for p in parts)
+    com = sum(p[0] * np.asarray(p[1]) for p in parts) / mass
+    inertia = sum(p[2] + p[0] * float(np.sum((np.asarray(p[1]) - com) ** 2)) for p in parts)
+    return mass, com, inertia
+
+
+def human_segments(wearer: Wearer) -> dict:
+    """Mass (kg), CoM (x, z in the body frame, m) and sagittal inertia (kg m^2) of
+    the human's trunk (head-arms-trunk with pelvis), thigh, shank and foot."""
+    table = load_deleva()
+    h, m = wearer.stature_m, wearer.body_mass_kg
+    hip_z = wearer.length("hip_height")
+    shoulder_z = wearer.length("shoulder_height")
+
+    def part(name, top_z, length, x=0.0):
+        """A segment hanging down from top_z (CoM fraction measured from the top)."""
+        p = table[name]
+        mass = p["mass"] * m
+        z = top_z - p["com"] * length - hip_z
+        return mass, (x, z), mass * (p["rg"] * length) ** 2
+
+    neck_head = h - shoulder_z  # vertex to cervicale
+    trunk_len = shoulder_z - hip_z  # cervicale to mid-hip
+    elbow_z = shoulder_z - wearer.length("upper_arm")
+    wrist_z = elbow_z - wearer.length("forearm")
+    hat_parts = [
+        part("Head 2", h, neck_head),  # VERT-CERV
+        part("Trunk 2", shoulder_z, trunk_len),  # CERV-MIDH
+    ] + 2 * [
+        part("Upper arm", shoulder_z, wearer.length("upper_arm")),
+        part("Forearm", elbow_z, wearer.length("forearm")),
+        part("Hand", wrist_z, wearer.length("hand")),
+    ]
+    trunk = _point_mass_inertia(hat_parts)
+
+    def limb(name, length):
+        p = table[name]
+        mass = p["mass"] * m
+        return mass, np.array([0.0, -p["com"] * length]), mass * (p["rg"] * length) ** 2
+
+    foot_len = wearer.length("foot_length")
+    ankle_h = wearer.length("ankle_height")
+    foot = table["Foot"]
+    foot_mass = foot["mass"] * m
+    foot_com = np.array([(foot["com"] - HEEL_BEHIND_ANKLE_FRACTION) * foot_len, -0.5 * ankle_h])
+    return {
+        "trunk": trunk,
+        "thigh": limb("Thigh", wearer.length("thigh")),
+        "shank": limb("Shank", wearer.length("shank")),
+        "foot": (foot_mass, foot_com, foot_mass * (foot["rg"] * foot_len) ** 2),
+    }
+
+
+def _xz(x, z, y=0.0):
+    return [float(x), float(y), float(z)]
+
+
+def _set_inertial(body, mass, com_xz, inertia_yy):
+    body.mass = float(mass)
+    body.ipos = _xz(*com_xz)
+    # Planar model: only the y-axis inertia acts; the others are kept positive.
+    body.inertia = [float(inertia_yy), float(inertia_yy), float(inertia_yy)]
+    body.explicitinertial = True
+
+
+def _add_visual(body, rgba, **kwargs):
+    """A geom that never collides and carries no mass (inertias are explicit)."""
+    return body.add_geom(contype=0, conaffinity=0, group=1, rgba=rgba, mass=0, **kwargs)
+
+
+def _add_root(body, prefix):
+    body.add_joint(name=f"{prefix}_root_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])
+    body.add_joint(name=f"{prefix}_root_z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1])
+    body.add_joint(name=f"{prefix}_pitch", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(_HINGE_AXIS["pitch"]))
+
+
+def _hinge(body, prefix, kind, side):
+    body.add_joint(name=f"{prefix}_{kind}_{side}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(_HINGE_AXIS[kind]))
+
+
+def standing_hip_height(wearer: Wearer, exo: ExoDesign) -> float:
+    """Hip-centre height when the exo soles touch the floor with all joints at zero."""
+    return wearer.length("hip_height") + exo.sole_thickness_m
+
+
+def _add_human(parent, wearer: Wearer, exo: ExoDesign):
+    seg = human_segments(wearer)
+    thigh, shank = wearer.length("thigh"), wearer.length("shank")
+    foot_len, ankle_h = wearer.length("foot_length"), wearer.length("ankle_height")
+    heel_x = -HEEL_BEHIND_ANKLE_FRACTION * foot_len
+    skin = [0.85, 0.65, 0.55, 0.6]
+    trunk = parent.add_body(name="human_trunk", pos=_xz(0, standing_hip_height(wearer, exo)))
+    _add_root(trunk, "human")
+    _set_inertial(trunk, *seg["trunk"])
+    trunk_len = wearer.length("shoulder_height") - wearer.length("hip_height")
+    _add_visual(trunk, skin, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.09, 0, 0],
+                fromto=[0, 0, 0.05, 0, 0, trunk_len])
+    _add_visual(trunk, skin, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0],
+                pos=_xz(0, trunk_len + 0.13))
+    trunk.add_site(name="human_back", pos=_xz(*exo.back_cuff_m), size=[0.015, 0, 0])
+    for side, sign in (("r", -1.0), ("l", 1.0)):
+        y = sign * HUMAN_HIP_HALF_WIDTH_FRACTION * wearer.stature_m
+        th = trunk.add_body(name=f"human_thigh_{side}", pos=[0, y, 0])
+        _hinge(th, "human", "hip", side)
+        _set_inertial(th, *seg["thigh"])
+        _add_visual(th, skin, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.06, 0, 0], fromto=[0, 0, 0, 0, 0, -thigh])
+        th.add_site(name=f"human_thigh_{side}", pos=_xz(0, -exo.thigh_cuff_fraction * thigh), size=[0.015, 0, 0])
+        sh = th.add_body(name=f"human_shank_{side}", pos=_xz(0, -thigh))
+        _hinge(sh, "human", "knee", side)
+        _set_inertial(sh, *seg["shank"])
+        _add_visual(sh, skin, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.045, 0, 0], fromto=[0, 0, 0, 0, 0, -shank])
+        sh.add_site(name=f"human_shank_{side}", pos=_xz(0, -exo.shank_cuff_fraction * shank), size=[0.015, 0, 0])
+        ft = sh.add_body(name=f"human_foot_{side}", pos=_xz(0, -shank))
+        _hinge(ft, "human", "ankle", side)
+        _set_inertial(ft, *seg["foot"])
+        _add_visual(ft, skin, type=mujoco.mjtGeom.mjGEOM_BOX,
+                    size=[foot_len / 2, 0.04, ankle_h / 2], pos=_xz(heel_x + foot_len / 2, -ankle_h / 2))
+        ft.add_site(name=f"human_heel_{side}", pos=_xz(heel_x, -ankle_h), size=[0.012, 0, 0])
+        ft.add_site(name=f"human_toe_{side}", pos=_xz(heel_x + BALL_FRACTION * foot_len, -ankle_h), size=[0.012, 0, 0])
+    return trunk
+
+
+def _add_exo(parent, wearer: Wearer, exo: ExoDesign):
+    thigh, shank = wearer.length("thigh"), wearer.length("shank")
+    foot_len, ankle_h = wearer.length("foot_length"), wearer.length("ankle_height")
+    foot_w = wearer.length("foot_width")
+    heel_x = -HEEL_BEHIND_ANKLE_FRACTION * foot_len
+    sole_z = -ankle_h - exo.sole_thickness_m
+    metal = [0.3, 0.35, 0.45, 1.0]
+    trunk = parent.add_body(name="exo_trunk", pos=_xz(0, standing_hip_height(wearer, exo)))
+    _add_root(trunk, "exo")
+    _set_inertial(trunk, exo.trunk_mass_kg, exo.trunk_com_m,
+                  exo.trunk_mass_kg * exo.trunk_radius_of_gyration_m ** 2)
+    _add_visual(trunk, metal, type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.08, 0.16, 0.2],
+                pos=_xz(exo.trunk_com_m[0] - 0.1, exo.trunk_com_m[1]))
+    trunk.add_site(name="exo_back", pos=_xz(*exo.back_cuff_m), size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
+    hip_y = HUMAN_HIP_HALF_WIDTH_FRACTION * wearer.stature_m + exo.lateral_offset_m
+    _add_visual(trunk, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0],
+                fromto=[0, -hip_y, 0, 0, hip_y, 0])
+    for side, sign in (("r", -1.0), ("l", 1.0)):
+        th = trunk.add_body(name=f"exo_thigh_{side}", pos=[0, sign * hip_y, 0])
+        _hinge(th, "exo", "hip", side)
+        rg = exo.link_radius_of_gyration_fraction
+        _set_inertial(th, exo.thigh_mass_kg, (0, -exo.link_com_fraction * thigh),
+                      exo.thigh_mass_kg * (rg * thigh) ** 2)
+        _add_visual(th, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0], fromto=[0, 0, 0, 0, 0, -thigh])
+        th.add_site(name=f"exo_thigh_{side}", pos=_xz(0, -exo.thigh_cuff_fraction * thigh, -sign * exo.lateral_offset_m),
+                    size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
+        sh = th.add_body(name=f"exo_shank_{side}", pos=_xz(0, -thigh))
+        _hinge(sh, "exo", "knee", side)
+        _set_inertial(sh, exo.shank_mass_kg, (0, -exo.link_com_fraction * shank),
+                      exo.shank_mass_kg * (rg * shank) ** 2)
+        _add_visual(sh, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0], fromto=[0, 0, 0, 0, 0, -shank])
+        sh.add_site(name=f"exo_shank_{side}", pos=_xz(0, -exo.shank_cuff_fraction * shank, -sign * exo.lateral_offset_m),
+                    size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
+        ft = sh.add_body(name=f"exo_foot_{side}", pos=_xz(0, -shank))
+        _hinge(ft, "exo", "ankle", side)
+        plate_len = BALL_FRACTION * foot_len
+        foot_inertia = exo.foot_mass_kg * plate_len ** 2 / 12
+        _set_inertial(ft, exo.foot_mass_kg, (heel_x + 0.5 * plate_len, sole_z + 0.5 * exo.sole_thickness_m), foot_inertia)
+        # The plate sits under the wearer's foot, centred on the exo leg's plane.
+        _add_visual(ft, metal, type=mujoco.mjtGeom.mjGEOM_BOX,
+                    size=[plate_len / 2, foot_w / 2 + exo.lateral_offset_m / 2, exo.sole_thickness_m / 2],
+                    pos=_xz(heel_x + plate_len / 2, sole_z + exo.sole_thickness_m / 2, -sign * exo.lateral_offset_m / 2))
+        ft.add_site(name=f"exo_heel_{side}", pos=_xz(heel_x, -ankle_h, -sign * exo.lateral_offset_m), size=[0.012, 0, 0],
+                    rgba=[1, 0.2, 0.2, 1])
+        ft.add_site(name=f"exo_toe_{side}", pos=_xz(heel_x + plate_len, -ankle_h, -sign * exo.lateral_offset_m),
+                    size=[0.012, 0, 0], rgba=[1, 0.2, 0.2, 1])
+        n = exo.contact_points_per_row
+        for row, row_y in enumerate((-foot_w / 2, foot_w / 2)):
+            for k, x in enumerate(np.linspace(heel_x, heel_x + plate_len, n)):
+                name = f"exo_contact_{side}_{row * n + k}"
+                pos = _xz(x, sole_z, -sign * exo.lateral_offset_m + row_y)
+                ft.add_site(name=name, pos=pos, size=[0.006, 0, 0], rgba=[0.1, 0.8, 0.1, 1])
+                # Collides only when MuJoCo's native contact is selected (the
+                # default penalty path disables the constraint solver).
+                ft.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[NATIVE_CONTACT_RADIUS_M, 0, 0],
+                            pos=[pos[0], pos[1], pos[2] + NATIVE_CONTACT_RADIUS_M],
+                            contype=1, conaffinity=0, condim=3, mass=0, group=3,
+                            friction=[constants.FRICTION_STATIC, 0.005, 0.0001],
+                            solref=[-constants.GROUND_STIFFNESS_N_PER_M, -constants.GROUND_DAMPING_NS_PER_M])
+    return trunk
+
+
+def _add_actuators(spec, exo: ExoDesign):
+    """Motors on the exo hips and knees, in constants.ACTION_JOINTS order."""
+    for name in constants.ACTION_JOINTS:
+        limit = exo.hip_torque_limit_nm if name.startswith("hip") else exo.knee_torque_limit_nm
+        spec.add_actuator(name=f"exo_{name}", target=f"exo_{name}", trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                          gear=[1, 0, 0, 0, 0, 0], ctrllimited=True, ctrlrange=[-limit, limit])
+
+
+def _new_spec(name: str):
+    spec = mujoco.MjSpec()
+    spec.modelname = name
+    spec.compiler.degree = False
+    spec.option.timestep = constants.PHYSICS_DT_S
+    spec.option.gravity = [0, 0, -constants.GRAVITY_M_PER_S2]
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    return spec
+
+
+def _add_floor(spec):
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+                            contype=0, conaffinity=1, rgba=[0.8, 0.8, 0.8, 1])
+    spec.worldbody.add_light(name="sun", pos=[0, -1, 3], dir=[0, 0.3, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+
+
+def human_spec(wearer: Wearer = Wearer(), exo: ExoDesign = ExoDesign()) -> mujoco.MjSpec:
+    spec = _new_spec("human")
+    _add_human(spec.worldbody, wearer, exo)
+    return spec
+
+
+def exo_spec(wearer: Wearer = Wearer(), exo: ExoDesign = ExoDesign()) -> mujoco.MjSpec:
+    """The exoskeleton and the floor: the model MJX simulates."""
+    spec = _new_spec("exo")
+    _add_floor(spec)
+    _add_exo(spec.worldbody, wearer, exo)
+    _add_actuators(spec, exo)
+    return spec
+
+
+def scene_spec(wearer: Wearer = Wearer(), exo: ExoDesign = ExoDesign()) -> mujoco.MjSpec:
+    """Human, exoskeleton and floor together, for viewing."""
+    spec = _new_spec("lehpa_scene")
+    _add_floor(spec)
+    _add_human(spec.worldbody, wearer, exo)
+    _add_exo(spec.worldbody, wearer, exo)
+    _add_actuators(spec, exo)
+    spec.worldbody.add_camera(name="side", pos=[0, -3.2, 1.0], xyaxes=[1, 0, 0, 0, 0, 1],
+                              mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM)
+    return spec
+
+
+def write_models(out_dir: pathlib.Path, wearer: Wearer = Wearer(), exo: ExoDesign = ExoDesign()) -> dict:
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, make in (("human", human_spec), ("exo", exo_spec), ("scene", scene_spec)):
+        spec = make(wearer, exo)
+        spec.compile()
+        path = out_dir / f"{name}.xml"
+        header = (f"<!-- Generated by `python -m lehpa_mjx.model` for stature {wearer.stature_m} m, "
+                  f"body mass {wearer.body_mass_kg} kg. Do not edit by hand. -->\n")
+        path.write_text(header + spec.to_xml())
+        paths[name] = path
+    return paths
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--stature", type=float, default=constants.DEFAULT_STATURE_M, help="m")
+    parser.add_argument("--mass", type=float, default=constants.DEFAULT_BODY_MASS_KG, help="kg")
+    parser.add_argument("--out", type=pathlib.Path, default=constants.MODELS_DIR)
+    args = parser.parse_args(argv)
+    for name, path in write_models(args.out, Wearer(args.stature, args.mass)).items():
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,20 @@
+"""Pure-JAX TD3 (Fujimoto et al. 2018) for any Brax-API environment.
+
+networks.py: actor, twin critic, observation normaliser. replay.py: circular
+buffer pytree. losses.py: `make_losses`. train.py: `TD3Config`, `make_train`
+(pure, jittable `init` / `train_chunk`), `run_training` (host loop).
+"""
+
+from lehpa_mjx.td3.train import (
+    PRESETS,
+    TD3,
+    LearnerState,
+    TD3Config,
+    TrainState,
+    export_policy,
+    load_checkpoint,
+    load_policy,
+    make_networks_for,
+    make_train,
+    run_training,
+)
