@@ -52,7 +52,7 @@ STATURE_FRACTIONS = {
     "forearm": 0.146,
     "hand": 0.108,
 }
-HEEL_BEHIND_ANKLE_FRACTION = 0.2  # of foot length; the rest of the foot is ahead
+HEEL_BEHIND_ANKLE_FRACTION = 0.15  # of foot length, heel behind the ankle (chosen for least stance slide)
 # The toe attachment and the exo's rigid sole plate end at the metatarsal heads
 # (the ball of the foot), 0.72 of the foot length from the heel: the toes stay
 # free to bend. A plate to the toe tip scuffs the floor in late swing.

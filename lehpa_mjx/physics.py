@@ -83,6 +83,7 @@ class SubstepInfo:
     contact_friction_n: jax.Array  # (n_contact,) tangential ground force
     back_vertical_gap_m: jax.Array  # () exo back site z - human back site z
     exo_pitch_rad: jax.Array  # ()
+    force_on_human_n: jax.Array  # (2,) sum of the HEI forces on the human, x and z
 
 
 def _rot_y(angle):
@@ -232,6 +233,12 @@ class CoupledModel:
         mass_matrix = mjx.full_m(self.mjx_exo, d)
         return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(mass_matrix), qfrc - d.qfrc_bias)
 
+    def exo_integrate(self, d, qpos, qvel, qfrc):
+        """Semi-implicit Euler step of the exo (as MuJoCo's Euler integrator without
+        dof damping), `d` holding M and the bias forces at (qpos, qvel)."""
+        qvel = qvel + self.dt * self.exo_acceleration(d, qfrc)
+        return qpos + self.dt * qvel, qvel
+
     def actuator_qfrc(self, torque):
         """Joint-space force of the 4 motors (constants.ACTION_JOINTS), clipped to their limits."""
         torque = jnp.clip(torque, -self.actuator_limit, self.actuator_limit)
@@ -291,9 +298,7 @@ class CoupledModel:
         qfrc = qfrc + self.actuator_qfrc(torque)
         n_hei = len(self.hei_site_ids)
         if self.config.contact == "penalty":
-            qacc = self.exo_acceleration(d, qfrc)
-            exo_qvel = state.exo_qvel + self.dt * qacc
-            exo_qpos = state.exo_qpos + self.dt * exo_qvel
+            exo_qpos, exo_qvel = self.exo_integrate(d, state.exo_qpos, state.exo_qvel, qfrc)
             normal, friction, anchor = ground
         else:
             dn = self.mjx_data0.replace(qpos=state.exo_qpos, qvel=state.exo_qvel, qfrc_applied=qfrc)
@@ -311,7 +316,7 @@ class CoupledModel:
         info = SubstepInfo(
             hei=hei, foot_hei_n=foot_hei, contact_x=pos2[n_hei:, 0], contact_normal_n=normal,
             contact_friction_n=friction, back_vertical_gap_m=pos2[0, 1] - h_sites[0, 1],
-            exo_pitch_rad=state.exo_qpos[self.pitch_dof])
+            exo_pitch_rad=state.exo_qpos[self.pitch_dof], force_on_human_n=force_on_human)
         return new_state, info
 
     # --- observation helpers -----------------------------------------------------
@@ -328,7 +333,7 @@ class CoupledModel:
         return d.site_xpos[self.hei_site_ids[0], 2] - human_back[1]
 
     def human_angles(self, state: PhysicsState) -> jax.Array:
-        """The human's 7 joint angles (constants.JOINT_NAMES) at the state's time."""
+        """The human's 7 joint angles (gait.JOINT_NAMES) at the state's time."""
         return gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)[0]
 
     # --- reset -------------------------------------------------------------------

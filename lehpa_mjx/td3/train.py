@@ -434,8 +434,9 @@ class _CsvLog:
         self.file.close()
 
 
-def _write_config(run_dir: pathlib.Path, config: TD3Config, resume: bool) -> None:
-    path = run_dir / "config.json"
+def _write_config(run_dir: pathlib.Path, config: TD3Config, resume: bool,
+                  config_file: str = "config.json") -> None:
+    path = run_dir / config_file
     if resume and path.exists():
         saved = TD3Config.from_dict(json.loads(path.read_text()))
         if saved != config:
@@ -457,10 +458,12 @@ def run_training(
     log_fn: Optional[Callable[[dict, TrainState], None]] = None,
     resume: bool = False,
     progress: bool = True,
+    config_file: str = "config.json",
 ) -> TrainState:
     """Trains until `total_env_steps` (rounded up to whole chunks); returns the final state.
 
-    Writes run_dir/config.json, log.csv (one row per chunk), eval.csv (if eval_fn),
+    Writes run_dir/config.json (the TD3Config; `config_file` renames it, e.g. when the
+    caller keeps its own config.json there), log.csv (one row per chunk), eval.csv (if eval_fn),
     checkpoints/<env_steps>/ (orbax, the full TrainState) and policy/ (export_policy).
     `resume=True` continues exactly from the latest checkpoint (or starts fresh if none).
     Ctrl-C saves a checkpoint and re-raises; a non-finite state stops with
@@ -472,7 +475,7 @@ def run_training(
     if manager.latest_step() is not None and not resume:
         manager.close()
         raise ValueError(f"{run_dir} has checkpoints: pass resume=True or use a fresh run_dir")
-    _write_config(run_dir, config, resume)
+    _write_config(run_dir, config, resume, config_file)
     td3 = make_train(env, config)
     if manager.latest_step() is not None:
         ts = manager.restore(manager.latest_step(),

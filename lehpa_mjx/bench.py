@@ -1,0 +1,104 @@
+"""Benchmarks, recorded under experiments/results/ with the device named.
+
+  python -m lehpa_mjx.bench physics [--envs 1024 4096 16384 65536] [--substeps 400]
+      physics substeps per second of the full coupled model (passive torques),
+      vmapped over env counts, and single-thread C MuJoCo on the same MJCF.
+  python -m lehpa_mjx.bench train [--envs ...]
+      env steps/s and gradient updates/s of the whole jitted training iteration.
+Times exclude compilation: each measurement runs once to compile, then is timed
+over `--repeats` calls (median), with block_until_ready.
+"""
+
+import argparse
+import datetime
+import json
+import pathlib
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+
+from lehpa_mjx import constants, physics
+
+
+def device_description() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{d.device_kind}" + ("" if d.platform == "gpu" else f" ({platform.processor() or 'cpu'})")
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def bench_physics(env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, repeats: int = 3) -> dict:
+    model = physics.CoupledModel()
+    results = []
+    for n in env_counts:
+        key = jax.random.key(n)
+        phases = jax.random.uniform(key, (n,))
+        periods = jnp.full((n,), 1.0)
+        states = jax.jit(jax.vmap(model.reset))(phases, periods)
+        run = jax.jit(jax.vmap(lambda s: physics.simulate(model, s, substeps)[0]))
+        jax.block_until_ready(run(states))  # compile
+        seconds = _median_time(lambda: run(states), repeats)
+        results.append({"num_envs": n, "substeps": substeps, "seconds": seconds,
+                        "physics_steps_per_s": n * substeps / seconds})
+        print(f"  {n:7d} envs: {n * substeps / seconds / 1e6:8.2f} M physics steps/s")
+    return {"model": "coupled human + exo (penalty contact)", "results": results,
+            "c_mujoco_single_thread": bench_c_mujoco()}
+
+
+def bench_c_mujoco(seconds: float = 2.0) -> dict:
+    """mj_step, one thread, on the committed MJCF (constraint solver off as in the
+    default path); the HEI and the human's hybrid dynamics are ours, not MuJoCo's."""
+    out = {}
+    for name, path in (("scene", constants.SCENE_XML), ("exo", constants.EXO_XML)):
+        m = mujoco.MjModel.from_xml_path(str(path))
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+        d = mujoco.MjData(m)
+        steps, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            mujoco.mj_resetData(m, d)  # 0.5 s of free fall, then start again
+            for _ in range(1000):
+                mujoco.mj_step(m, d)
+            steps += 1000
+        out[name] = {"steps_per_s": steps / (time.perf_counter() - start), "nv": m.nv}
+    print(f"  C MuJoCo mj_step, 1 thread: scene {out['scene']['steps_per_s'] / 1e3:.0f} k/s, "
+          f"exo {out['exo']['steps_per_s'] / 1e3:.0f} k/s")
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("what", choices=("physics", "train"))
+    parser.add_argument("--envs", type=int, nargs="+")
+    parser.add_argument("--substeps", type=int, default=400, help="physics: substeps per timed call")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", type=pathlib.Path, default=constants.RESULTS_DIR)
+    args = parser.parse_args(argv)
+    print(f"device: {device_description()}")
+    if args.what == "physics":
+        data = bench_physics(tuple(args.envs or (1024, 4096, 16384, 65536)), args.substeps, args.repeats)
+    else:
+        from lehpa_mjx import bench_train
+
+        data = bench_train.bench_train(**({"env_counts": tuple(args.envs)} if args.envs else {}))
+    data.update(device=device_description(), date=datetime.date.today().isoformat(),
+                jax=jax.__version__, mujoco=mujoco.__version__)
+    args.out.mkdir(parents=True, exist_ok=True)
+    kind = jax.devices()[0].device_kind.replace(" ", "_")
+    path = args.out / f"bench_{args.what}_{kind}.json"
+    path.write_text(json.dumps(data, indent=2))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,414 @@
+"""The E2EDRL environment (SPEC §5) with Brax's API: `reset(rng)`, `step(state, action)`.
+
+One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
+  * observation (25): `physics.exo_joint_state` (14, constants.EXO_SIGNALS), then
+    the 11 HEI components (constants.HEI_COMPONENTS), raw SI units, taken at the
+    end of the policy step (constants.OBSERVATION_NAMES). The TD3 learner has its
+    own running normaliser; `EnvConfig.scale_observations` offers fixed scales
+    (`observation_scale`) for agents that have none.
+  * action (4, constants.ACTION_JOINTS): angle increments, clipped to
+    +-constants.ACTION_SCALE_RAD (pi/10); with `normalized_actions` an action in
+    [-1, 1] is first multiplied by pi/10 (Brax agents' convention). The joint
+    target is theta_d = increment + the exo joint angle at the policy step.
+  * low-level control (paper Eq. (2)), every substep: a first-order low-pass
+    filter on the target, y <- y + alpha (theta_d - y), alpha = 1 - exp(-2 pi f_c
+    dt) (f_c = `filter_cutoff_hz`, 0 = no filter; its state y is in the env
+    state and starts at the exo angles on reset), then joint PD
+    tau = P (y - theta) - D theta_dot, clipped to +-`torque_limit_nm` (and to the
+    model's actuator limits). `control="passive"` applies zero torque instead
+    (SPEC §5 passive mode: a zero increment is not zero torque).
+  * reward, Eq. (3)-(4): r = sum_i w_i exp(-sum_j k_ij (F_ij / Delta_ij)^2) with
+    Table 3's w and k (constants.REWARD_*), on the HEI at the end of the policy
+    step (`reward_hei="end"`, default) or on their mean over its substeps
+    (`"mean"`, the HEI at the start of each substep). Delta: `"measured"` (0.9 x
+    the passive maximum of this model, `delta_measured` of
+    experiments/results/passive/passive.json, written by `python -m
+    lehpa_mjx.passive`) or `"paper"` (constants.PAPER_DELTA, Table 3).
+  * episode: reset at a uniform random phase in [0, 1) and period in
+    [PERIOD_MIN_S, PERIOD_MAX_S], human and exo in the same pose. Early
+    termination at the end of a policy step on |exo pitch| > pi/9, |back
+    vertical gap| > 0.3 m, or a non-finite physics state (`metrics["nonfinite"]`;
+    its obs and reward are then zeroed so that nothing non-finite reaches a
+    learner). The time limit (`horizon_s`, 5 s = 125 steps) is a truncation:
+    `done = 1` for both, `info["truncation"] = 1` only for the time limit.
+  * no auto-reset: lehpa_mjx.td3 resets done envs itself (keeping the true last
+    observation); Brax agents wrap the env (`brax_training_env`).
+
+The env counts its own steps in `pipeline_state.step`: `info["steps"]` belongs to
+Brax's EpisodeWrapper, which adds to it after every step (an env-side count
+there would be counted twice).
+
+Built-in policies (pure functions of the env state): `passive_policy` (zero
+increments; use with `control="passive"` for zero torque) and `oracle_policy`
+(privileged: target = the human's true joint angle `oracle_lookahead_s` ahead).
+"""
+
+import dataclasses
+import json
+import math
+import pathlib
+from typing import Any, Mapping, Optional
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs import base as brax_base
+from brax.envs.wrappers import training as brax_training
+
+from lehpa_mjx import constants, gait, physics
+
+CONTROL_MODES = ("pd", "passive")
+DELTA_KINDS = ("measured", "paper")
+REWARD_HEI_MODES = ("end", "mean")
+PASSIVE_JSON = constants.RESULTS_DIR / "passive" / "passive.json"
+
+# Exo qpos/qvel indices of the 14 observed signals' angles: pitch, then the 6 joints.
+PITCH_INDEX = 2
+# Human reference angles (gait.JOINT_NAMES) of the 4 powered joints (ACTION_JOINTS).
+HUMAN_ANGLE_INDEX = np.array([gait.JOINT_NAMES.index(j) for j in constants.ACTION_JOINTS])
+
+# Fixed observation scales (`EnvConfig.scale_observations`): typical magnitudes in
+# walking, so that scaled signals are O(1). Angles 0.5 rad, rates 5 rad/s; HEI by
+# their Delta (the passive maximum's order of magnitude).
+ANGLE_SCALE_RAD = 0.5
+RATE_SCALE_RAD_PER_S = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Choices of the control problem; defaults in code, validated on construction.
+
+    PD defaults (P, D, limit, filter), chosen on this model: the exo joints'
+    effective inertias (1 / diag(M^-1) of the floating exo) are about 0.05 kg m^2
+    (knee) to 0.3 kg m^2 (hip), so with P = 400 N m/rad and D = 2 N m s/rad the
+    explicit 2 kHz terms stay tiny, D dt / I <= 0.02 and P dt^2 / I <= 0.004
+    (stability needs < 2 and < 4). P sets the largest torque a target can ask for,
+    P pi/10 = 126 N m (the target is increment + current angle), so a low P
+    cannot carry the loaded stance leg; D acts on the absolute joint rate
+    (Eq. (2)) and so brakes the wearer's motion: keep it small. The first-order
+    8 Hz filter (time constant 20 ms) smooths the target's jump at each policy
+    step within half a policy period. 100 N m is below the model's 150 N m
+    actuator limits, about a loaded exo's peak hip/knee torque in walking.
+    On 8 random 5 s episodes the oracle (lookahead 40 ms) gave mean |HEI|
+    22-23 vs 33.5 passive for P in [300, 500], D = 2; P = 200 (38-40, too weak),
+    P >= 1000 (30-70, stiff transients) and D = 5 (27) were worse; a lookahead
+    of 20 ms (filter lag and the held target not accounted for) was worse (41).
+    """
+
+    control: str = "pd"  # "pd" (Eq. (2)) or "passive" (zero torque, SPEC §5)
+    pd_p_nm_per_rad: float = 400.0  # P of Eq. (2)
+    pd_d_nms_per_rad: float = 2.0  # D of Eq. (2)
+    torque_limit_nm: float = 100.0  # |tau| clip, on top of the model's actuator limits
+    filter_cutoff_hz: float = 8.0  # first-order low-pass on the target; 0 = none
+    delta: str = "measured"  # "measured" (passive.json) or "paper" (Table 3)
+    delta_file: str = ""  # passive.json with `delta_measured`; "" = PASSIVE_JSON
+    reward_hei: str = "end"  # "end" of the policy step or "mean" over its substeps
+    horizon_s: float = constants.EPISODE_HORIZON_S  # time limit (truncation)
+    time_limit: bool = True  # False: never truncates (Brax's EpisodeWrapper owns the limit)
+    substeps_per_step: int = constants.SUBSTEPS_PER_POLICY_STEP  # 2 kHz / 25 Hz
+    period_min_s: float = constants.PERIOD_MIN_S  # reset: uniform gait period range
+    period_max_s: float = constants.PERIOD_MAX_S
+    normalized_actions: bool = False  # True: actions in [-1, 1], times pi/10
+    scale_observations: bool = False  # True: obs / observation_scale (fixed, not running)
+    oracle_lookahead_s: float = 0.04  # oracle_policy: human angle this far ahead (filter lag + hold)
+
+    def __post_init__(self):
+        for name, (kind, ok, meaning) in _RULES.items():
+            value = getattr(self, name)
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+                object.__setattr__(self, name, value)
+            typed = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
+            if not typed or not ok(value):
+                raise ValueError(f"EnvConfig.{name} must be {meaning}, got {value!r}")
+        if self.period_min_s > self.period_max_s:
+            raise ValueError(
+                f"EnvConfig.period_min_s ({self.period_min_s}) must not exceed "
+                f"EnvConfig.period_max_s ({self.period_max_s})")
+        if self.time_limit and self.horizon_steps < 1:
+            raise ValueError(
+                f"EnvConfig.horizon_s ({self.horizon_s}) is shorter than one policy step "
+                f"({self.policy_dt_s} s)")
+
+    @property
+    def policy_dt_s(self) -> float:
+        return self.substeps_per_step * constants.PHYSICS_DT_S
+
+    @property
+    def horizon_steps(self) -> int:
+        """Policy steps in an episode that reaches the time limit (125 by default)."""
+        return int(round(self.horizon_s / self.policy_dt_s))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "EnvConfig":
+        if not isinstance(values, Mapping):
+            raise ValueError(f"EnvConfig.from_dict needs a mapping, got {type(values).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown EnvConfig key(s) {unknown}; valid keys: {sorted(known)}")
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _choice(options):
+    return lambda v: v in options
+
+
+_finite_pos = lambda v: 0 < v < math.inf
+_finite_nonneg = lambda v: 0 <= v < math.inf
+_RULES = {  # field: (type, check, what a valid value is)
+    "control": (str, _choice(CONTROL_MODES), f"one of {CONTROL_MODES}"),
+    "pd_p_nm_per_rad": (float, _finite_nonneg, "a finite float >= 0"),
+    "pd_d_nms_per_rad": (float, _finite_nonneg, "a finite float >= 0"),
+    "torque_limit_nm": (float, _finite_pos, "a finite float > 0"),
+    "filter_cutoff_hz": (float, _finite_nonneg, "a finite float >= 0 (0 = no filter)"),
+    "delta": (str, _choice(DELTA_KINDS), f"one of {DELTA_KINDS}"),
+    "delta_file": (str, lambda v: True, "a path string ('' = the default passive.json)"),
+    "reward_hei": (str, _choice(REWARD_HEI_MODES), f"one of {REWARD_HEI_MODES}"),
+    "horizon_s": (float, _finite_pos, "a finite float > 0"),
+    "time_limit": (bool, lambda v: True, "a bool"),
+    "substeps_per_step": (int, lambda v: v >= 1, "an int >= 1"),
+    "period_min_s": (float, _finite_pos, "a finite float > 0"),
+    "period_max_s": (float, _finite_pos, "a finite float > 0"),
+    "normalized_actions": (bool, lambda v: True, "a bool"),
+    "scale_observations": (bool, lambda v: True, "a bool"),
+    "oracle_lookahead_s": (float, _finite_nonneg, "a finite float >= 0"),
+}
+
+
+# --- reward, Eq. (3)-(4) ----------------------------------------------------------
+def load_delta(kind: str = "measured", path=None) -> np.ndarray:
+    """Delta_ij (11,), constants.HEI_COMPONENTS order: "paper" (Table 3) or "measured"
+    (`delta_measured` of passive.json, 0.9 x the passive maximum of this model)."""
+    if kind == "paper":
+        return np.asarray(constants.PAPER_DELTA, np.float32)
+    if kind != "measured":
+        raise ValueError(f"delta={kind!r}; choose one of {DELTA_KINDS}")
+    path = pathlib.Path(path) if path else PASSIVE_JSON
+    hint = "run `python -m lehpa_mjx.passive --out experiments/results/passive`, or use delta='paper'"
+    if not path.is_file():
+        raise FileNotFoundError(f"measured Delta: {path} not found; {hint}")
+    try:
+        measured = json.loads(path.read_text())["delta_measured"]
+        values = np.asarray([float(measured[c]) for c in constants.HEI_COMPONENTS], np.float32)
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(
+            f"measured Delta: {path} has no valid `delta_measured` with the 11 components "
+            f"{constants.HEI_COMPONENTS} ({type(err).__name__}: {err}); {hint}") from err
+    if not np.all(np.isfinite(values) & (values > 0)):
+        raise ValueError(f"measured Delta: {path} `delta_measured` must be finite and > 0, "
+                         f"got {dict(zip(constants.HEI_COMPONENTS, values.tolist()))}")
+    return values
+
+
+# Interface i of each HEI component j (Table 1), for the per-interface sums.
+_INTERFACE_OF_COMPONENT = np.zeros(len(constants.HEI_COMPONENTS), np.int32)
+for _i, _components in enumerate(constants.REWARD_COMPONENTS):
+    _INTERFACE_OF_COMPONENT[list(_components)] = _i
+
+
+def local_rewards(hei, delta) -> jax.Array:
+    """r_i = exp(-sum_j k_ij (F_ij / Delta_ij)^2), Eq. (4); (..., 11) -> (..., 5)."""
+    k = jnp.asarray(constants.REWARD_EXPONENT_WEIGHTS, jnp.float32)
+    exponent = k * jnp.square(hei / jnp.asarray(delta, jnp.float32))  # (..., 11)
+    one_hot = jnp.asarray(np.eye(len(constants.REWARD_WEIGHTS), dtype=np.float32)[_INTERFACE_OF_COMPONENT])
+    return jnp.exp(-exponent @ one_hot)
+
+
+def reward(hei, delta) -> jax.Array:
+    """r = sum_i w_i r_i, Eq. (3); (..., 11) -> (...)."""
+    return local_rewards(hei, delta) @ jnp.asarray(constants.REWARD_WEIGHTS, jnp.float32)
+
+
+def observation_scale(delta) -> np.ndarray:
+    """Fixed scales of the 25 observations (`scale_observations`): obs / scale is O(1)."""
+    exo = np.tile([ANGLE_SCALE_RAD, RATE_SCALE_RAD_PER_S], 7)
+    return np.concatenate([exo, np.asarray(delta)]).astype(np.float32)
+
+
+# --- state ---------------------------------------------------------------------------
+@flax.struct.dataclass
+class EnvPipelineState:
+    """What evolves besides the Brax State's obs/reward/done (`State.pipeline_state`)."""
+
+    physics: physics.PhysicsState
+    filtered_target: jax.Array  # (4,) low-pass filter state, rad (ACTION_JOINTS)
+    step: jax.Array  # () int32, policy steps since reset
+
+
+_METRIC_KEYS = ("termination", "nonfinite", "exo_pitch_rad", "back_vertical_gap_m",
+                "joint_error_rad", "max_abs_torque_nm", "hei_abs_mean")
+
+
+class ExoEnv(brax_base.Env):
+    """The coupled human-exoskeleton walking task (module docstring); unbatched."""
+
+    def __init__(self, config: EnvConfig = EnvConfig(), model: Optional[physics.CoupledModel] = None):
+        if not isinstance(config, EnvConfig):
+            raise TypeError(f"config must be an EnvConfig, got {type(config).__name__}")
+        self.config = config
+        self.model = model if model is not None else physics.CoupledModel()
+        self.delta = load_delta(config.delta, config.delta_file or None)  # (11,)
+        self.obs_scale = observation_scale(self.delta)  # (25,)
+        self.joint_dof = np.asarray(self.model.actuator_dof)  # (4,) exo qpos = qvel indices
+        self.torque_limit = np.minimum(config.torque_limit_nm,
+                                       np.asarray(self.model.actuator_limit)).astype(np.float32)
+        dt = self.model.dt
+        self.filter_alpha = float(1.0 - math.exp(-2.0 * math.pi * config.filter_cutoff_hz * dt)
+                                  ) if config.filter_cutoff_hz > 0 else 1.0
+
+    # --- Brax API ---------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return len(constants.OBSERVATION_NAMES)
+
+    @property
+    def action_size(self) -> int:
+        return len(constants.ACTION_JOINTS)
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return self.config.policy_dt_s
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        """A fresh episode at a uniform random phase and period."""
+        k_phase, k_period = jax.random.split(rng)
+        cfg = self.config
+        phase0 = jax.random.uniform(k_phase, ())
+        period = jax.random.uniform(k_period, (), minval=cfg.period_min_s, maxval=cfg.period_max_s)
+        return self.reset_to(phase0, period)
+
+    def reset_to(self, phase0, period_s) -> brax_base.State:
+        """A fresh episode at a given phase (cycles) and period (s)."""
+        phys = self.model.reset(phase0, period_s)
+        hei, gap = self._hei_and_gap(phys)
+        pipeline = EnvPipelineState(physics=phys, filtered_target=phys.exo_qpos[self.joint_dof],
+                                    step=jnp.zeros((), jnp.int32))
+        zero = jnp.zeros((), jnp.float32)
+        metrics = {k: zero for k in _METRIC_KEYS}
+        metrics.update(self._state_metrics(phys, hei, gap))
+        return brax_base.State(
+            pipeline_state=pipeline, obs=self._observation(phys, hei), reward=zero, done=zero,
+            metrics=metrics, info={"truncation": zero})
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        """One policy step: 80 substeps of filtered-target PD (or zero torque)."""
+        cfg, model = self.config, self.model
+        ps = state.pipeline_state
+        action = jnp.asarray(action, jnp.float32)
+        if cfg.normalized_actions:
+            action = action * constants.ACTION_SCALE_RAD
+        increment = jnp.clip(action, -constants.ACTION_SCALE_RAD, constants.ACTION_SCALE_RAD)
+        target = ps.physics.exo_qpos[self.joint_dof] + increment  # (4,) rad
+        limit = jnp.asarray(self.torque_limit)
+
+        def substep(carry, _):
+            phys, filtered, max_torque, hei_sum = carry
+            if cfg.control == "passive":
+                torque = jnp.zeros(self.action_size)
+            else:
+                filtered = filtered + self.filter_alpha * (target - filtered)
+                theta, theta_dot = phys.exo_qpos[self.joint_dof], phys.exo_qvel[self.joint_dof]
+                torque = jnp.clip(cfg.pd_p_nm_per_rad * (filtered - theta)
+                                  - cfg.pd_d_nms_per_rad * theta_dot, -limit, limit)
+            phys, info = model.substep(phys, torque)
+            max_torque = jnp.maximum(max_torque, jnp.max(jnp.abs(torque)))
+            hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
+            return (phys, filtered, max_torque, hei_sum), None
+
+        carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(len(constants.HEI_COMPONENTS)))
+        (phys, filtered, max_torque, hei_sum), _ = jax.lax.scan(
+            substep, carry0, None, length=cfg.substeps_per_step)
+
+        hei, gap = self._hei_and_gap(phys)
+        obs = self._observation(phys, hei)
+        reward_hei = hei_sum / cfg.substeps_per_step if cfg.reward_hei == "mean" else hei
+        finite = jnp.all(jnp.isfinite(obs)) & jnp.all(jnp.isfinite(reward_hei)) & _all_finite(phys)
+        pitch = phys.exo_qpos[PITCH_INDEX]
+        terminated = ((jnp.abs(pitch) > constants.MAX_ABS_EXO_PITCH_RAD)
+                      | (jnp.abs(gap) > constants.MAX_BACK_VERTICAL_GAP_M) | ~finite)
+        steps = ps.step + 1
+        truncated = (steps >= cfg.horizon_steps) & ~terminated if cfg.time_limit else jnp.zeros((), bool)
+        r = jnp.where(finite, reward(reward_hei, self.delta), 0.0)
+        obs = jnp.where(finite, obs, 0.0)
+        f32 = lambda x: x.astype(jnp.float32)
+        metrics = dict(self._state_metrics(phys, hei, gap))
+        metrics = {k: jnp.where(finite, v, 0.0) for k, v in metrics.items()}
+        metrics.update(termination=f32(terminated), nonfinite=f32(~finite),
+                       max_abs_torque_nm=f32(max_torque))
+        info = dict(state.info)
+        info["truncation"] = f32(truncated)
+        return state.replace(
+            pipeline_state=EnvPipelineState(physics=phys, filtered_target=filtered, step=steps),
+            obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
+
+    # --- pieces -----------------------------------------------------------------------
+    def _hei_and_gap(self, phys: physics.PhysicsState):
+        """The 11 HEI components and the back vertical gap, from one kinematics pass."""
+        d, points, jacp = self.model.exo_kinematics(phys.exo_qpos, phys.exo_qvel)
+        out = self.model.interaction(phys, d, points, jacp)
+        hei, h_sites, pos2 = out[2], out[5], out[7]
+        return hei, pos2[0, 1] - h_sites[0, 1]
+
+    def _observation(self, phys, hei):
+        obs = jnp.concatenate([physics.exo_joint_state(phys), hei]).astype(jnp.float32)
+        return obs / self.obs_scale if self.config.scale_observations else obs
+
+    def _state_metrics(self, phys, hei, gap):
+        error = self.model.human_angles(phys)[HUMAN_ANGLE_INDEX] - phys.exo_qpos[self.joint_dof]
+        return {"exo_pitch_rad": phys.exo_qpos[PITCH_INDEX], "back_vertical_gap_m": gap,
+                "joint_error_rad": jnp.mean(jnp.abs(error)), "hei_abs_mean": jnp.mean(jnp.abs(hei))}
+
+    # --- built-in policies --------------------------------------------------------------
+    def passive_policy(self, state: brax_base.State) -> jax.Array:
+        """Zero increments (with control="passive": zero torque, the benchmark)."""
+        return jnp.zeros(state.obs.shape[:-1] + (self.action_size,), jnp.float32)
+
+    def oracle_policy(self, state: brax_base.State) -> jax.Array:
+        """Privileged PD tracking: increment = clip(human angle at t + lookahead - exo angle).
+
+        The human's true joint angles (model.human_angles) are not observable; this
+        is a physics check and a reference, not a learnable policy. Batched states
+        are fine (vmapped inside).
+        """
+        def one(phys):
+            ahead = phys.replace(time_s=phys.time_s + self.config.oracle_lookahead_s)
+            human = self.model.human_angles(ahead)[HUMAN_ANGLE_INDEX]
+            increment = jnp.clip(human - phys.exo_qpos[self.joint_dof],
+                                 -constants.ACTION_SCALE_RAD, constants.ACTION_SCALE_RAD)
+            return increment / constants.ACTION_SCALE_RAD if self.config.normalized_actions else increment
+
+        phys = state.pipeline_state.physics
+        for _ in range(phys.time_s.ndim):
+            one = jax.vmap(one)
+        return one(phys)
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def brax_training_env(config: EnvConfig = EnvConfig(), model: Optional[physics.CoupledModel] = None):
+    """(env, episode_length) for Brax agents: `normalized_actions` on and the env's own
+    time limit off, so that Brax's EpisodeWrapper (episode_length = the horizon in
+    policy steps) sets `truncation = 1` at the limit rather than seeing the env's
+    done there as a termination. Pass both to e.g. `brax.training.agents.ppo.train`."""
+    config = dataclasses.replace(config, normalized_actions=True, time_limit=False)
+    return ExoEnv(config, model), config.horizon_steps
+
+
+def wrap_for_brax(env: ExoEnv, episode_length: Optional[int] = None):
+    """`brax.envs.wrappers.training.wrap` with action_repeat=1 (vmapped, auto-reset)."""
+    if env.config.time_limit:
+        raise ValueError("wrap_for_brax needs EnvConfig.time_limit=False (see brax_training_env)")
+    return brax_training.wrap(env, episode_length=episode_length or env.config.horizon_steps,
+                              action_repeat=1)
