@@ -1,0 +1,66 @@
+"""Throughput of the whole jitted TD3 training iteration on the E2EDRL env
+(`python -m lehpa_mjx.bench train`, which calls `bench_train`).
+
+One iteration = one env step of every env (80 physics substeps each), the replay
+insert, the resets of done envs and K gradient updates. Each env count compiles
+and runs one chunk of `iterations` iterations (the warm-up), then times
+`repeats` more chunks (median) with block_until_ready; compile is excluded.
+The learner config is that of `train.load_config(config)` (default: gpu.json on
+a GPU, cpu.json otherwise) with num_envs set, warmup_steps = 0 (every timed
+iteration does its K updates) and `config_overrides` applied.
+"""
+
+import dataclasses
+import statistics
+import time
+from typing import Mapping, Optional, Sequence
+
+import jax
+
+from lehpa_mjx import env as env_lib
+from lehpa_mjx import physics, td3
+from lehpa_mjx import train as train_lib
+
+DEFAULT_ENV_COUNTS = {"gpu": (1024, 4096, 16384), "cpu": (8, 32)}
+
+
+def bench_train(env_counts: Optional[Sequence[int]] = None, iterations: int = 20, repeats: int = 3,
+                config_overrides: Optional[Mapping] = None, config: Optional[str] = None) -> dict:
+    """env steps/s and gradient updates/s per env count; plain JSON-able data."""
+    name, base = train_lib.load_config(config or train_lib.default_config_name())
+    env_counts = tuple(env_counts or DEFAULT_ENV_COUNTS["gpu" if name == "gpu" else "cpu"])
+    overrides = dict(config_overrides or {})
+    env = env_lib.ExoEnv(base.env, physics.CoupledModel())
+    results = []
+    for n in env_counts:
+        cfg = td3.TD3Config.from_dict({
+            **base.td3.to_dict(), "warmup_steps": 0, **overrides, "num_envs": int(n),
+            "buffer_capacity": max(base.td3.buffer_capacity, int(n))})
+        learner = td3.make_train(env, cfg)
+        start = time.perf_counter()
+        ts = learner.init(jax.random.key(0))
+        ts, metrics = learner.train_chunk(ts, iterations)
+        jax.block_until_ready(metrics)
+        compile_s = time.perf_counter() - start
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            ts, metrics = learner.train_chunk(ts, iterations)
+            jax.block_until_ready((ts, metrics))
+            times.append(time.perf_counter() - start)
+        seconds = statistics.median(times)
+        row = {"num_envs": int(n), "iterations": iterations, "seconds": seconds,
+               "iteration_ms": 1e3 * seconds / iterations,
+               "env_steps_per_s": n * iterations / seconds,
+               "physics_steps_per_s": n * iterations * env.config.substeps_per_step / seconds,
+               "grad_updates_per_s": cfg.grad_updates_per_step * iterations / seconds,
+               "first_chunk_s": compile_s}
+        results.append(row)
+        print(f"  {n:7d} envs: {row['env_steps_per_s']:10.0f} env steps/s, "
+              f"{row['grad_updates_per_s']:8.1f} grad updates/s, {row['iteration_ms']:.1f} ms/iteration "
+              f"(first chunk, with compile: {compile_s:.1f} s)", flush=True)
+        del ts, metrics
+    return {"config": name, "device_kind": jax.devices()[0].device_kind,
+            "backend": jax.default_backend(),
+            "td3": {k: v for k, v in cfg.to_dict().items() if k != "num_envs"},
+            "substeps_per_step": env.config.substeps_per_step, "results": results}

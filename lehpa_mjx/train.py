@@ -1,0 +1,314 @@
+"""`make train`: TD3 (lehpa_mjx.td3) on the E2EDRL environment (lehpa_mjx.env).
+
+  python -m lehpa_mjx.train [--config NAME_OR_JSON] [--run-dir runs/<name>]
+                            [--resume RUN_DIR] [--total-steps N] [--progress]
+
+--config: a name in experiments/configs/ (gpu, cpu, paper), a path to a JSON
+file, or inline JSON; default: gpu.json on a GPU, cpu.json otherwise. A config
+has sections `env` (EnvConfig), `td3` (TD3Config, optionally "preset"), `run`
+(RunConfig) and an optional `description`; unknown keys are a ValueError before
+anything compiles. --resume continues a run exactly from its latest checkpoint,
+with its saved config (--total-steps may extend it).
+
+Writes RUN_DIR/: config.json (the whole config), td3_config.json (the learner's,
+checked on resume), log.csv (one row per chunk), eval.csv (deterministic policy
+and passive mode on fixed starts, if run.eval_every_chunks), checkpoints/,
+policy/ (final actor and normaliser, td3.load_policy) and summary.json (episode
+return first vs last chunk, termination rate, env steps/s, wall clock).
+"""
+
+import argparse
+import csv
+import dataclasses
+import datetime
+import json
+import math
+import os
+import pathlib
+import sys
+import time
+from typing import Any, Mapping
+
+import jax
+import jax.numpy as jnp
+import tqdm
+
+from lehpa_mjx import constants, env as env_lib
+from lehpa_mjx import td3 as td3_lib
+
+CONFIG_DIR = constants.REPO_DIR / "experiments" / "configs"
+RUNS_DIR = constants.REPO_DIR / "runs"
+SECTIONS = ("env", "td3", "run", "description")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """The host loop: how long, how often to checkpoint and evaluate."""
+
+    total_env_steps: int = 200_000  # rounded up to whole chunks
+    chunk_iterations: int = 50  # iterations (one step of every env) per jitted chunk
+    checkpoint_every_chunks: int = 10
+    max_checkpoints: int = 3
+    eval_every_chunks: int = 0  # 0 = no evaluation
+    eval_envs: int = 16  # fixed starts (eval_seed) of the evaluation, one episode each
+    eval_seed: int = 12345
+
+    def __post_init__(self):
+        for name, low in (("total_env_steps", 1), ("chunk_iterations", 1),
+                          ("checkpoint_every_chunks", 1), ("max_checkpoints", 1),
+                          ("eval_every_chunks", 0), ("eval_envs", 1), ("eval_seed", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(f"RunConfig.{name} must be an int >= {low}, got {value!r}")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "RunConfig":
+        if not isinstance(values, Mapping):
+            raise ValueError(f"RunConfig.from_dict needs a mapping, got {type(values).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown RunConfig key(s) {unknown}; valid keys: {sorted(known)}")
+        return cls(**values)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    env: env_lib.EnvConfig = env_lib.EnvConfig()
+    td3: td3_lib.TD3Config = td3_lib.TD3Config()
+    run: RunConfig = RunConfig()
+    description: str = ""
+
+    def __post_init__(self):
+        scale = 1.0 if self.env.normalized_actions else constants.ACTION_SCALE_RAD
+        if not math.isclose(self.td3.action_scale, scale, rel_tol=1e-6):
+            raise ValueError(
+                f"td3.action_scale ({self.td3.action_scale}) must be {scale} for "
+                f"env.normalized_actions={self.env.normalized_actions}")
+        if self.env.scale_observations and self.td3.normalize_observations:
+            raise ValueError("env.scale_observations and td3.normalize_observations are both on: "
+                             "keep one normaliser (the learner's running one is the default)")
+        if not self.env.time_limit:
+            raise ValueError("env.time_limit must be true for TD3 (the env owns the time limit)")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "TrainConfig":
+        if not isinstance(values, Mapping):
+            raise ValueError(f"a config must be a JSON object, got {type(values).__name__}")
+        unknown = sorted(set(values) - set(SECTIONS))
+        if unknown:
+            raise ValueError(f"unknown config section(s) {unknown}; valid: {list(SECTIONS)}")
+        description = values.get("description", "")
+        if not isinstance(description, str):
+            raise ValueError(f"config description must be a string, got {description!r}")
+        return cls(env=env_lib.EnvConfig.from_dict(values.get("env", {})),
+                   td3=td3_lib.TD3Config.from_dict(values.get("td3", {})),
+                   run=RunConfig.from_dict(values.get("run", {})), description=description)
+
+    def to_dict(self) -> dict:
+        return {"description": self.description, "env": self.env.to_dict(),
+                "td3": self.td3.to_dict(), "run": dataclasses.asdict(self.run)}
+
+
+def default_config_name() -> str:
+    """gpu on a GPU backend, cpu otherwise."""
+    return "gpu" if jax.default_backend() in ("gpu", "cuda", "rocm") else "cpu"
+
+
+def load_config(name_or_json: str) -> tuple[str, TrainConfig]:
+    """(name, config) from a name in experiments/configs, a JSON file path, or inline JSON."""
+    text = name_or_json.strip()
+    if text.startswith("{"):
+        name, source = "custom", text
+    else:
+        path = pathlib.Path(text)
+        if not path.suffix:
+            path = CONFIG_DIR / f"{text}.json"
+        if not path.is_file():
+            known = sorted(p.stem for p in CONFIG_DIR.glob("*.json"))
+            raise FileNotFoundError(f"config {name_or_json!r}: no file {path}; known names: {known}")
+        name, source = path.stem, path.read_text()
+    try:
+        values = json.loads(source)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"config {name_or_json!r} is not valid JSON: {err}") from err
+    return name, TrainConfig.from_dict(values)
+
+
+# --- evaluation ---------------------------------------------------------------------
+def make_rollout(env: env_lib.ExoEnv, n_envs: int, seed: int):
+    """Jitted `rollout(policy_fn_params, ...)`: one episode from each of n fixed starts."""
+    keys = jax.random.split(jax.random.key(seed), n_envs)
+    steps = env.config.horizon_steps
+
+    def rollout(policy):
+        state = jax.vmap(env.reset)(keys)
+
+        def body(carry, _):
+            state, alive, ret, length, term, hei = carry
+            nxt = jax.vmap(env.step)(state, policy(state))
+            ret = ret + jnp.where(alive, nxt.reward, 0.0)
+            hei = hei + jnp.where(alive, nxt.metrics["hei_abs_mean"], 0.0)
+            term = term + jnp.where(alive, nxt.metrics["termination"], 0.0)
+            length = length + alive
+            alive = alive * (1.0 - nxt.done)
+            return (nxt, alive, ret, length, term, hei), None
+
+        z = jnp.zeros(n_envs)
+        (_, _, ret, length, term, hei), _ = jax.lax.scan(
+            body, (state, jnp.ones(n_envs), z, z, z, z), None, length=steps)
+        return {"return": jnp.mean(ret), "length": jnp.mean(length),
+                "termination_rate": jnp.mean(term),
+                "hei_abs_mean": jnp.sum(hei) / jnp.maximum(jnp.sum(length), 1.0)}
+
+    return rollout
+
+
+def make_eval_fn(env: env_lib.ExoEnv, config: TrainConfig):
+    """eval_fn(TrainState) -> dict for td3.run_training: the deterministic policy and,
+    for reference, passive mode from the same starts (computed once)."""
+    networks = td3_lib.make_networks_for(env.observation_size, env.action_size, config.td3)
+    rollout = make_rollout(env, config.run.eval_envs, config.run.eval_seed)
+    passive_env = env_lib.ExoEnv(dataclasses.replace(env.config, control="passive"), env.model)
+    passive = jax.jit(lambda: make_rollout(passive_env, config.run.eval_envs, config.run.eval_seed)(
+        passive_env.passive_policy))()
+    passive = {k: float(v) for k, v in jax.device_get(passive).items()}
+
+    @jax.jit
+    def policy_rollout(actor_params, normalizer):
+        return rollout(lambda s: networks.policy(actor_params, normalizer, s.obs))
+
+    def eval_fn(ts) -> dict:
+        out = jax.device_get(policy_rollout(ts.learner.actor_params, ts.normalizer))
+        row = {f"eval_{k}": float(v) for k, v in out.items()}
+        row.update({f"passive_{k}": v for k, v in passive.items()})
+        row["eval_hei_vs_passive"] = row["eval_hei_abs_mean"] / max(passive["hei_abs_mean"], 1e-9)
+        return row
+
+    return eval_fn
+
+
+# --- summary ---------------------------------------------------------------------------
+def _read_csv(path: pathlib.Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return [{k: float(v) if v not in ("", None) else math.nan for k, v in r.items()}
+                for r in csv.DictReader(f)]
+
+
+def summarise(run_dir: pathlib.Path, wall_clock_s: float) -> dict:
+    """Episode return / termination of the first and last chunks that finished
+    episodes, env steps/s (chunks after the first, which compiles), wall clock."""
+    rows = _read_csv(run_dir / "log.csv")
+    with_episodes = [r for r in rows if r["episodes"] > 0 and math.isfinite(r["episode_return"])]
+    first = with_episodes[0] if with_episodes else {}
+    last = with_episodes[-1] if with_episodes else {}
+    timed = rows[1:] if len(rows) > 1 else rows
+    steps = sum(r["steps_per_s"] * r["wall_time_s"] for r in timed)
+    seconds = sum(r["wall_time_s"] for r in timed)
+    summary = {
+        "env_steps": int(rows[-1]["env_steps"]) if rows else 0,
+        "grad_updates": int(rows[-1]["grad_updates"]) if rows else 0,
+        "episode_return_first": first.get("episode_return", math.nan),
+        "episode_return_last": last.get("episode_return", math.nan),
+        "episode_length_first": first.get("episode_length", math.nan),
+        "episode_length_last": last.get("episode_length", math.nan),
+        "termination_rate_first": first.get("termination_rate", math.nan),
+        "termination_rate_last": last.get("termination_rate", math.nan),
+        "env_steps_per_s": steps / seconds if seconds > 0 else math.nan,
+        "wall_clock_s": wall_clock_s,
+        "device": jax.devices()[0].device_kind,
+    }
+    evals = _read_csv(run_dir / "eval.csv")
+    if evals:
+        summary.update({k: evals[-1][k] for k in (
+            "eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return")})
+    return summary
+
+
+def _format_summary(s: dict) -> str:
+    lines = [f"summary: {s['env_steps']} env steps, {s['grad_updates']} gradient updates, "
+             f"{s['wall_clock_s']:.0f} s wall clock, {s['env_steps_per_s']:.0f} env steps/s "
+             f"({s['device']})",
+             f"  episode return     first {s['episode_return_first']:.2f} -> last {s['episode_return_last']:.2f}"
+             f"  (length {s['episode_length_first']:.1f} -> {s['episode_length_last']:.1f} of "
+             f"{s['horizon_steps']})",
+             f"  termination rate   first {s['termination_rate_first']:.2f} -> last {s['termination_rate_last']:.2f}"]
+    if "eval_return" in s:
+        lines.append(f"  deterministic eval return {s['eval_return']:.2f} (passive {s['passive_return']:.2f}), "
+                     f"termination {s['eval_termination_rate']:.2f}, mean |HEI| / passive "
+                     f"{s['eval_hei_vs_passive']:.3f}")
+    return "\n".join(lines)
+
+
+# --- entry point --------------------------------------------------------------------
+def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = False) -> dict:
+    """Trains, writes run_dir (module docstring), returns the summary."""
+    start = time.perf_counter()
+    run_dir = pathlib.Path(run_dir)
+    if not resume and any((run_dir / "checkpoints").glob("*")):
+        raise ValueError(f"{run_dir} has checkpoints: resume it (--resume) or use a fresh run dir")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    env = env_lib.ExoEnv(config.env)
+    eval_fn = make_eval_fn(env, config) if config.run.eval_every_chunks else None
+
+    def log_fn(row, ts):
+        del ts
+        tqdm.tqdm.write(
+            f"[{time.perf_counter() - start:7.1f} s] steps {row['env_steps']:>9d}  "
+            f"return {row['episode_return']:7.2f}  length {row['episode_length']:5.1f}  "
+            f"term {row['termination_rate']:.2f}  reward {row['reward_mean']:.3f}  "
+            f"critic {row['critic_loss']:.3g}  q {row['q_mean']:.3g}  {row['steps_per_s']:.0f} steps/s")
+
+    run = config.run
+    td3_lib.run_training(
+        env, config.td3, run_dir, run.total_env_steps, run.chunk_iterations,
+        checkpoint_every_chunks=run.checkpoint_every_chunks, max_checkpoints=run.max_checkpoints,
+        eval_fn=eval_fn, eval_every_chunks=max(run.eval_every_chunks, 1), log_fn=log_fn,
+        resume=resume, progress=progress, config_file="td3_config.json")
+    summary = summarise(run_dir, time.perf_counter() - start)
+    summary["horizon_steps"] = config.env.horizon_steps
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--config", help="name in experiments/configs, JSON file or inline JSON")
+    parser.add_argument("--run-dir", type=pathlib.Path, help="default runs/<config>-<time>")
+    parser.add_argument("--resume", type=pathlib.Path, help="continue the run in this directory")
+    parser.add_argument("--total-steps", type=int, help="override run.total_env_steps")
+    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    args = parser.parse_args(argv)
+    # Full float32 matmuls in physics and networks (TF32 hurts RL, mujoco_playground#86).
+    jax.config.update("jax_default_matmul_precision",
+                      os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest"))
+
+    if args.resume is not None:
+        if args.config is not None:
+            parser.error("--resume uses the run's saved config; do not pass --config")
+        saved = args.resume / "config.json"
+        if not saved.is_file():
+            parser.error(f"--resume {args.resume}: no config.json there")
+        config = TrainConfig.from_dict(json.loads(saved.read_text()))
+        name, run_dir = args.resume.name, args.resume
+    else:
+        name, config = load_config(args.config or default_config_name())
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        run_dir = args.run_dir or RUNS_DIR / f"{name}-{stamp}"
+    if args.total_steps is not None:
+        config = dataclasses.replace(config, run=dataclasses.replace(config.run, total_env_steps=args.total_steps))
+    print(f"config {name}: {config.description}".rstrip(": "))
+    print(f"device {jax.devices()[0].device_kind}; run dir {run_dir}; {config.td3.num_envs} envs, "
+          f"{config.run.total_env_steps} env steps, K={config.td3.grad_updates_per_step}, "
+          f"batch {config.td3.batch_size}, networks {config.td3.actor_hidden}/{config.td3.critic_hidden}")
+    sys.stdout.flush()
+    summary = train(config, run_dir, resume=args.resume is not None, progress=args.progress)
+    print(_format_summary(summary))
+    print(f"wrote {run_dir}/ (config.json, log.csv, checkpoints/, policy/, summary.json)")
+
+
+if __name__ == "__main__":
+    main()
