@@ -297,7 +297,7 @@ class ExoEnv(brax_base.Env):
         metrics.update(self._state_metrics(phys, hei, gap))
         return brax_base.State(
             pipeline_state=pipeline, obs=self._observation(phys, hei), reward=zero, done=zero,
-            metrics=metrics, info={"truncation": zero})
+            metrics=metrics, info={"truncation": zero, "hei_sq_mean": hei ** 2})
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
         """One policy step: 80 substeps of filtered-target PD (or zero torque)."""
@@ -311,7 +311,7 @@ class ExoEnv(brax_base.Env):
         limit = jnp.asarray(self.torque_limit)
 
         def substep(carry, _):
-            phys, filtered, max_torque, hei_sum = carry
+            phys, filtered, max_torque, hei_sum, hei_sq_sum = carry
             if cfg.control == "passive":
                 torque = jnp.zeros(self.action_size)
             else:
@@ -322,10 +322,11 @@ class ExoEnv(brax_base.Env):
             phys, info = model.substep(phys, torque)
             max_torque = jnp.maximum(max_torque, jnp.max(jnp.abs(torque)))
             hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
-            return (phys, filtered, max_torque, hei_sum), None
+            return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei ** 2), None
 
-        carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(len(constants.HEI_COMPONENTS)))
-        (phys, filtered, max_torque, hei_sum), _ = jax.lax.scan(
+        n_hei = len(constants.HEI_COMPONENTS)
+        carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(n_hei), jnp.zeros(n_hei))
+        (phys, filtered, max_torque, hei_sum, hei_sq_sum), _ = jax.lax.scan(
             substep, carry0, None, length=cfg.substeps_per_step)
 
         hei, gap = self._hei_and_gap(phys)
@@ -346,6 +347,8 @@ class ExoEnv(brax_base.Env):
                        max_abs_torque_nm=f32(max_torque))
         info = dict(state.info)
         info["truncation"] = f32(truncated)
+        # Mean over the 2 kHz substeps of HEI^2: the RMS of Eq. (6) without aliasing.
+        info["hei_sq_mean"] = jnp.where(finite, hei_sq_sum / cfg.substeps_per_step, 0.0)
         return state.replace(
             pipeline_state=EnvPipelineState(physics=phys, filtered_target=filtered, step=steps),
             obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
@@ -397,11 +400,31 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def _device_put_replicated(x, devices):
+    """jax.device_put_replicated (removed from jax >= 0.10): a leading device axis,
+    sharded over `devices` (the in-line definition of chex#440)."""
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("devices",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
+    return jax.tree.map(
+        lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+
+def install_brax_jax_compat() -> None:
+    """Brax 0.14's agents (ppo, sac, apg) call jax.device_put_replicated, which
+    jax 0.10 removed; define it (only where it is missing) so they run unchanged."""
+    try:
+        jax.device_put_replicated  # noqa: B018
+    except AttributeError:
+        jax.device_put_replicated = _device_put_replicated
+
+
 def brax_training_env(config: EnvConfig = EnvConfig(), model: Optional[physics.CoupledModel] = None):
     """(env, episode_length) for Brax agents: `normalized_actions` on and the env's own
     time limit off, so that Brax's EpisodeWrapper (episode_length = the horizon in
     policy steps) sets `truncation = 1` at the limit rather than seeing the env's
-    done there as a termination. Pass both to e.g. `brax.training.agents.ppo.train`."""
+    done there as a termination. Pass both to e.g. `brax.training.agents.ppo.train`.
+    Also installs `install_brax_jax_compat`."""
+    install_brax_jax_compat()
     config = dataclasses.replace(config, normalized_actions=True, time_limit=False)
     return ExoEnv(config, model), config.horizon_steps
 

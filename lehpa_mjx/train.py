@@ -197,14 +197,16 @@ def _read_csv(path: pathlib.Path) -> list[dict]:
                 for r in csv.DictReader(f)]
 
 
-def summarise(run_dir: pathlib.Path, wall_clock_s: float) -> dict:
-    """Episode return / termination of the first and last chunks that finished
-    episodes, env steps/s (chunks after the first, which compiles), wall clock."""
+def summarise(run_dir: pathlib.Path, wall_clock_s: float, session_rows=None) -> dict:
+    """Episode return / termination of the first and last chunks (of log.csv) that
+    finished episodes; env steps/s over `session_rows` (this session's log rows,
+    default all) but their first, which compiles; wall clock."""
     rows = _read_csv(run_dir / "log.csv")
+    session_rows = rows if session_rows is None else session_rows
     with_episodes = [r for r in rows if r["episodes"] > 0 and math.isfinite(r["episode_return"])]
     first = with_episodes[0] if with_episodes else {}
     last = with_episodes[-1] if with_episodes else {}
-    timed = rows[1:] if len(rows) > 1 else rows
+    timed = session_rows[1:] if len(session_rows) > 1 else session_rows
     steps = sum(r["steps_per_s"] * r["wall_time_s"] for r in timed)
     seconds = sum(r["wall_time_s"] for r in timed)
     summary = {
@@ -224,6 +226,7 @@ def summarise(run_dir: pathlib.Path, wall_clock_s: float) -> dict:
     if evals:
         summary.update({k: evals[-1][k] for k in (
             "eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return")})
+        summary["eval_env_steps"] = int(evals[-1]["env_steps"])
     return summary
 
 
@@ -236,7 +239,8 @@ def _format_summary(s: dict) -> str:
              f"{s['horizon_steps']})",
              f"  termination rate   first {s['termination_rate_first']:.2f} -> last {s['termination_rate_last']:.2f}"]
     if "eval_return" in s:
-        lines.append(f"  deterministic eval return {s['eval_return']:.2f} (passive {s['passive_return']:.2f}), "
+        lines.append(f"  deterministic eval at {s['eval_env_steps']} steps: return {s['eval_return']:.2f} "
+                     f"(passive {s['passive_return']:.2f}), "
                      f"termination {s['eval_termination_rate']:.2f}, mean |HEI| / passive "
                      f"{s['eval_hei_vs_passive']:.3f}")
     return "\n".join(lines)
@@ -252,10 +256,24 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     env = env_lib.ExoEnv(config.env)
-    eval_fn = make_eval_fn(env, config) if config.run.eval_every_chunks else None
+    eval_fn = None
+    if config.run.eval_every_chunks:
+        evaluate = make_eval_fn(env, config)
+
+        def eval_fn(ts):
+            row = evaluate(ts)
+            tqdm.tqdm.write(
+                f"[{time.perf_counter() - start:7.1f} s] eval: return {row['eval_return']:.2f} "
+                f"(passive {row['passive_return']:.2f}), length {row['eval_length']:.1f}, "
+                f"termination {row['eval_termination_rate']:.2f}, "
+                f"mean |HEI| / passive {row['eval_hei_vs_passive']:.3f}")
+            return row
+
+    session_rows = []
 
     def log_fn(row, ts):
         del ts
+        session_rows.append(row)
         tqdm.tqdm.write(
             f"[{time.perf_counter() - start:7.1f} s] steps {row['env_steps']:>9d}  "
             f"return {row['episode_return']:7.2f}  length {row['episode_length']:5.1f}  "
@@ -263,13 +281,18 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
             f"critic {row['critic_loss']:.3g}  q {row['q_mean']:.3g}  {row['steps_per_s']:.0f} steps/s")
 
     run = config.run
-    td3_lib.run_training(
+    final = td3_lib.run_training(
         env, config.td3, run_dir, run.total_env_steps, run.chunk_iterations,
         checkpoint_every_chunks=run.checkpoint_every_chunks, max_checkpoints=run.max_checkpoints,
         eval_fn=eval_fn, eval_every_chunks=max(run.eval_every_chunks, 1), log_fn=log_fn,
         resume=resume, progress=progress, config_file="td3_config.json")
-    summary = summarise(run_dir, time.perf_counter() - start)
+    final_eval = evaluate(final) if config.run.eval_every_chunks else None
+    summary = summarise(run_dir, time.perf_counter() - start, session_rows)
     summary["horizon_steps"] = config.env.horizon_steps
+    if final_eval is not None:  # the final policy (the last eval.csv row may be older)
+        summary.update({k: final_eval[k] for k in (
+            "eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return")})
+        summary["eval_env_steps"] = summary["env_steps"]
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -1,0 +1,100 @@
+"""`python -m lehpa_mjx.eval --policy {passive,oracle,<run or checkpoint dir>,<exported dir>}`
+
+The walking-speed sweep against passive mode (paper section IV): writes
+report.json, table.md and the figures into --out (lehpa_mjx.eval.report), and
+prints the table.
+"""
+
+import argparse
+import json
+import pathlib
+import sys
+import tempfile
+import time
+
+import jax
+import numpy as np
+
+from lehpa_mjx import constants, env as env_lib
+from lehpa_mjx.eval import metrics, protocol, report
+
+BUILTIN = ("passive", "oracle")
+
+
+def load_policy(spec: str):
+    """(policy_fn obs -> action in jnp, identity dict, env config dict) for a policy argument."""
+    from lehpa_mjx import export, policy_numpy
+
+    path = pathlib.Path(spec)
+    if not path.exists():
+        raise FileNotFoundError(f"--policy {spec!r}: no such file or directory "
+                                f"(expected 'passive', 'oracle', a run/checkpoint dir or an exported dir)")
+    if not (path / policy_numpy.MANIFEST_NAME).exists():
+        # A training run or checkpoint: export it first (same code path as deployment).
+        tmp = pathlib.Path(tempfile.mkdtemp(prefix="lehpa_eval_"))
+        export.export(path, tmp)
+        exported = tmp
+    else:
+        exported = path
+    fn, manifest = export.load_jnp(exported)
+    identity = {"kind": "exported" if exported is path else "training run", "path": str(path.resolve()),
+                "sha256": manifest["sha256"]}
+    training = manifest.get("training_config") or {}
+    return fn, identity, training.get("env", {})
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--policy", required=True,
+                        help="passive, oracle, a training run or checkpoint dir, or an exported policy dir")
+    parser.add_argument("--speeds", type=float, nargs="+", default=list(constants.EVAL_SPEEDS_KMH))
+    parser.add_argument("--cycles", type=int, default=constants.EVAL_CYCLES)
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("eval_out"))
+    args = parser.parse_args(argv)
+    if len(args.speeds) != len(constants.EVAL_SPEED_WEIGHTS):
+        parser.error(f"--speeds needs {len(constants.EVAL_SPEED_WEIGHTS)} speeds (the weights mu of Eq. (8))")
+
+    env_dict = {}
+    if args.policy in BUILTIN:
+        policy_fn, identity = None, {"kind": args.policy}
+    else:
+        try:
+            policy_fn, identity, env_dict = load_policy(args.policy)
+        except (FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    env_config = env_lib.EnvConfig.from_dict(env_dict)
+    start = time.time()
+    result = protocol.run_sweep(policy_fn, env_config, tuple(args.speeds), args.cycles)
+    elapsed = time.time() - start
+
+    under_test = {"passive": 0, "oracle": 1}.get(args.policy, 2)
+    summary = metrics.summarise(
+        result.rms[under_test], result.rms[0], terminated=result.terminated[under_test].tolist(),
+        speeds_kmh=tuple(args.speeds), policy=identity,
+        config={"env": env_config.to_dict(), "cycles": args.cycles, "warmup_cycles": 1})
+    summary["oracle_global_ratio"] = float(metrics.global_ratio(
+        dict(zip(constants.HEI_COMPONENTS, metrics.weighted_ratio(
+            metrics.normalised_ratio(result.rms[1], result.rms[0]).T)))))
+    summary["wall_clock_s"] = elapsed
+    summary["device"] = jax.devices()[0].device_kind
+    args.out.mkdir(parents=True, exist_ok=True)
+    report.write_report(args.out, summary)
+
+    nominal = protocol.nominal_speed_index(args.speeds)
+    forces, angles = {}, {}
+    for k, name in enumerate(result.controllers):
+        phase, forces[name] = protocol.fold_cycle(result, nominal, result.hei[k, nominal])
+    report.plot_hei_over_cycle(args.out / "hei_over_cycle.png", phase, forces)
+    phase, exo = protocol.fold_cycle(result, nominal, result.exo_angles[under_test, nominal])
+    _, human = protocol.fold_cycle(result, nominal, result.human_angles[nominal])
+    report.plot_joint_angles_over_cycle(args.out / "joint_angles_over_cycle.png", phase, exo, human,
+                                        constants.ACTION_JOINTS)
+    print((args.out / "table.md").read_text())
+    print(f"lambda* = {summary['global_ratio']:.3f} (oracle {summary['oracle_global_ratio']:.3f}); "
+          f"{elapsed:.1f} s on {summary['device']}; wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,577 @@
+"""Policy export: the trained actor and its observation normaliser, out of the training stack.
+
+  python -m lehpa_mjx.export RUN_OR_CHECKPOINT_DIR --out DIR [--step N] [--config PATH]
+  python -m lehpa_mjx.export --bench DIR [--n 2000] [--results-dir experiments/results]
+
+SOURCE is a run directory (its `policy/`, else its latest checkpoint; with --step
+N, `checkpoints/N/`), a `checkpoints/` directory (latest step), one
+`checkpoints/<step>/` directory, or a `policy/` directory written by
+`td3.train.export_policy`. The training config is the nearest config.json in
+SOURCE or up to three folders above it (--config overrides); td3_config.json
+beside it, where `lehpa_mjx.train` writes one, gives the learner's config.
+
+DIR receives:
+  policy.bin   every actor parameter and the normaliser, one little-endian float32
+               array, in this order (BIN_ORDER): obs_mean (25,), obs_std (25,),
+               obs_clip (1,), then per layer hidden_0/kernel (25, h0), hidden_0/bias
+               (h0,), ..., out/kernel (h_last, 4), out/bias (4,); kernels (in, out),
+               C order, y = x @ kernel + bias.
+  policy.json  the manifest (`build_manifest`): format_version, tensors (name,
+               shape, offset and size in float32 elements), layers and activations,
+               action_scale (rad), action_joints, observations (name, unit), SHA-256
+               of policy.bin and policy.jax, the training config, source, versions.
+  policy.jax   the jit-compiled obs (b, 25) -> action (b, 4) function, `jax.export`
+               serialised, batch-size polymorphic, parameters baked in as constants.
+
+Readers: `load_flat(DIR)` (numpy only, `lehpa_mjx.policy_numpy`, one copyable
+file) and `load_jax(DIR)`. `--bench DIR` times single-observation inference of
+both and writes experiments/results/export_latency_<cpu>.json.
+"""
+
+import argparse
+import dataclasses
+import datetime
+import json
+import os
+import pathlib
+import platform
+import re
+import sys
+import time
+import warnings
+from typing import Any, Mapping, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from lehpa_mjx import constants
+from lehpa_mjx import policy_numpy
+from lehpa_mjx.policy_numpy import (BIN_NAME, FORMAT_VERSION, MANIFEST_NAME, PolicyFileError,
+                                    load_flat, sha256_file)
+from lehpa_mjx.td3 import networks as td3_networks
+from lehpa_mjx.td3 import train as td3_train
+
+__all__ = ["FORMAT_VERSION", "PolicyFileError", "export", "export_params", "load_flat",
+           "load_jax", "bench_latency", "main"]
+
+JAX_NAME = "policy.jax"
+CONFIG_NAME = "config.json"
+TD3_CONFIG_NAME = "td3_config.json"  # lehpa_mjx.train's name for the learner's config
+CONFIG_SEARCH_LEVELS = 3  # folders above SOURCE searched for config.json
+NO_CLIP = float(np.finfo(np.float32).max)  # obs_clip of a policy without a normaliser
+BIN_ORDER = "obs_mean, obs_std, obs_clip, then per layer in order: <layer>/kernel, <layer>/bias"
+FORWARD = ("x = clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip); for each layer: "
+           "x = activation(x @ kernel + bias); action = action_scale * x")
+DEFAULT_PLATFORMS = ("cpu",)  # the exoskeleton's embedded computer
+
+_CHECKPOINT_ITEM = "default"  # orbax CheckpointManager's item folder inside checkpoints/<step>/
+
+
+# --- where the parameters are ------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class PolicySource:
+    """An orbax tree holding the actor parameters and normaliser."""
+
+    item_dir: pathlib.Path  # the orbax item folder (has _METADATA)
+    kind: str  # "policy" (export_policy) or "checkpoint" (a full TrainState)
+    step: Optional[int]  # env step of a checkpoint
+
+
+def _is_item(path: pathlib.Path) -> bool:
+    return (path / "_METADATA").is_file()
+
+
+def _steps(checkpoints: pathlib.Path) -> list[int]:
+    return sorted(int(p.name) for p in checkpoints.iterdir()
+                  if p.is_dir() and p.name.isdigit() and _is_item(p / _CHECKPOINT_ITEM))
+
+
+def _step_source(step_dir: pathlib.Path) -> PolicySource:
+    return PolicySource(step_dir / _CHECKPOINT_ITEM, "checkpoint", int(step_dir.name))
+
+
+def resolve_source(path, step: Optional[int] = None) -> PolicySource:
+    """The orbax tree a run, checkpoints, checkpoint-step or policy directory points at."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"policy source {path} not found")
+    if not path.is_dir():
+        raise ValueError(
+            f"policy source {path} is not a directory (a run, checkpoint or policy directory)")
+    if step is not None:
+        for checkpoints in (path / "checkpoints", path):
+            if _is_item(checkpoints / str(step) / _CHECKPOINT_ITEM):
+                return _step_source(checkpoints / str(step))
+        raise FileNotFoundError(f"no checkpoint of step {step} in {path} or {path / 'checkpoints'}")
+    if _is_item(path / _CHECKPOINT_ITEM) and path.name.isdigit():  # checkpoints/<step>/
+        return _step_source(path)
+    if _is_item(path) and path.name == _CHECKPOINT_ITEM and path.parent.name.isdigit():
+        return _step_source(path.parent)
+    if _is_item(path):  # a policy/ directory
+        return PolicySource(path, "policy", None)
+    if path.name != "checkpoints" and _is_item(path / "policy"):  # a run directory
+        source = PolicySource(path / "policy", "policy", None)
+        steps = _steps(path / "checkpoints") if (path / "checkpoints").is_dir() else []
+        if steps and ((path / "checkpoints" / str(steps[-1])).stat().st_mtime
+                      > (path / "policy").stat().st_mtime + 1.0):
+            warnings.warn(f"{path / 'policy'} is older than checkpoint {steps[-1]} (interrupted "
+                          f"run?); exporting policy/, pass step={steps[-1]} for the checkpoint")
+        return source
+    for checkpoints in (path / "checkpoints", path):
+        if checkpoints.is_dir():
+            steps = _steps(checkpoints)
+            if steps:
+                return _step_source(checkpoints / str(steps[-1]))
+    raise ValueError(f"{path} holds no policy: expected a run directory (policy/ or "
+                     f"checkpoints/<step>/), a checkpoint directory or an export_policy directory")
+
+
+def _item_tree(item_dir: pathlib.Path, checkpointer) -> dict:
+    metadata = checkpointer.metadata(item_dir.absolute())
+    tree = getattr(metadata, "item_metadata", metadata)
+    return getattr(tree, "tree", tree)
+
+
+def read_policy_params(source: PolicySource) -> tuple[dict, dict]:
+    """(actor params, normaliser) as numpy trees; of a checkpoint only those leaves are read."""
+    try:
+        with ocp.PyTreeCheckpointer() as checkpointer:
+            tree = _item_tree(source.item_dir, checkpointer)
+            if source.kind == "checkpoint":  # a TrainState: read learner.actor_params only
+                wanted = {"learner": {"actor_params": tree["learner"]["actor_params"]},
+                          "normalizer": tree["normalizer"]}
+            else:
+                wanted = {"actor_params": tree["actor_params"], "normalizer": tree["normalizer"]}
+            restored = checkpointer.restore(
+                source.item_dir.absolute(), args=ocp.args.PyTreeRestore(
+                    item=jax.tree.map(lambda m: np.zeros(m.shape, m.dtype), wanted),
+                    restore_args=jax.tree.map(
+                        lambda m: ocp.RestoreArgs(restore_type=np.ndarray), wanted),
+                    partial_restore=True))
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{source.item_dir} is not a TD3 policy or checkpoint: no "
+                         f"actor_params/normalizer ({type(err).__name__}: {err})") from err
+    except (OSError, ValueError) as err:
+        raise ValueError(f"cannot read the orbax tree {source.item_dir}: {err}") from err
+    actor = (restored["learner"]["actor_params"] if source.kind == "checkpoint"
+             else restored["actor_params"])
+    return actor, restored["normalizer"]
+
+
+def find_config(item_dir: pathlib.Path,
+                config_path=None) -> tuple[pathlib.Path, dict, Optional[dict]]:
+    """(path, config.json, td3_config.json or None): given, or the nearest above item_dir."""
+    if config_path is not None:
+        path = pathlib.Path(config_path)
+        if not path.is_file():
+            raise FileNotFoundError(f"training config {path} not found")
+    else:
+        candidates = [d / CONFIG_NAME for d in
+                      [item_dir, *item_dir.absolute().parents][:CONFIG_SEARCH_LEVELS + 1]]
+        path = next((c for c in candidates if c.is_file()), None)
+        if path is None:
+            raise FileNotFoundError(
+                f"no {CONFIG_NAME} for {item_dir}: looked in "
+                f"{[str(c.parent) for c in candidates]}; pass the training config (--config)")
+
+    def read(p):
+        try:
+            values = json.loads(p.read_text())
+        except (OSError, ValueError) as err:
+            raise ValueError(f"training config {p} is unreadable: {err}") from err
+        if not isinstance(values, dict):
+            raise ValueError(f"training config {p} must hold a JSON object")
+        return values
+
+    td3_path = path.parent / TD3_CONFIG_NAME
+    return path, read(path), (read(td3_path) if td3_path.is_file() and td3_path != path else None)
+
+
+def learner_config(config: Mapping[str, Any], td3_config: Optional[Mapping[str, Any]] = None
+                   ) -> tuple[td3_train.TD3Config, dict]:
+    """(TD3Config, env section) of a run's config.json: a TD3Config's or lehpa_mjx.train's."""
+    if td3_config is not None:
+        td3 = td3_train.TD3Config.from_dict(td3_config)
+    elif isinstance(config.get("td3"), Mapping):
+        td3 = td3_train.TD3Config.from_dict(config["td3"])
+    else:
+        td3 = td3_train.TD3Config.from_dict(config)
+    env = config.get("env", {}) if isinstance(config.get("env"), Mapping) else {}
+    return td3, dict(env)
+
+
+# --- flattening ------------------------------------------------------------------------
+def _layer_names(params: Mapping[str, Any]) -> list[str]:
+    hidden = sorted((k for k in params if re.fullmatch(r"hidden_\d+", k)),
+                    key=lambda k: int(k.split("_")[1]))
+    if "out" not in params or set(params) != set(hidden) | {"out"}:
+        raise ValueError(
+            f"actor parameters must be hidden_<i> and out layers, got {sorted(params)}")
+    return hidden + ["out"]
+
+
+def flatten_policy(actor_params, normalizer, td3_config: td3_train.TD3Config,
+                   env_config: Optional[Mapping[str, Any]] = None):
+    """(tensors [(name, float32 array)] in BIN_ORDER, layers, action_scale_rad).
+
+    The normaliser is reduced to what it applies (td3.networks.normalize):
+    obs_mean, obs_std, obs_clip. Without one it is the identity (0, 1, NO_CLIP), or
+    the env's fixed scales where the run used `env.scale_observations`.
+    """
+    env_config = dict(env_config or {})
+    params = actor_params["params"] if "params" in actor_params else actor_params
+    names = _layer_names(params)
+    obs_size = len(constants.OBSERVATION_NAMES)
+    action_size = len(constants.ACTION_JOINTS)
+    widths = [np.shape(params[n]["kernel"])[1] for n in names]
+    in_size = np.shape(params[names[0]]["kernel"])[0]
+    if in_size != obs_size or widths[-1] != action_size:
+        raise ValueError(f"actor maps {in_size} -> {widths[-1]}; the exoskeleton policy maps "
+                         f"{obs_size} observations to {action_size} actions")
+    if tuple(widths[:-1]) != tuple(td3_config.actor_hidden):
+        raise ValueError(f"actor widths {widths[:-1]} differ from the config's actor_hidden "
+                         f"{list(td3_config.actor_hidden)}: wrong config.json?")
+    if env_config.get("scale_observations", False) and td3_config.normalize_observations:
+        raise ValueError("config has env.scale_observations and td3.normalize_observations on")
+
+    if td3_config.normalize_observations:
+        state = td3_networks.NormalizerState(
+            count=jnp.asarray(normalizer["count"], jnp.float32),
+            mean=jnp.asarray(normalizer["mean"], jnp.float32),
+            summed_sq_dev=jnp.asarray(normalizer["summed_sq_dev"], jnp.float32))
+        # The same float32 ops as td3_networks.normalize.
+        var = jnp.where(state.count > 1.0, state.summed_sq_dev / jnp.maximum(state.count, 1.0), 1.0)
+        std = jnp.maximum(jnp.sqrt(var), td3_networks.NORMALIZER_STD_MIN)
+        mean = jnp.where(state.count > 1.0, state.mean, 0.0)
+        clip = td3_networks.NORMALIZED_OBS_CLIP
+    elif env_config.get("scale_observations", False):
+        from lehpa_mjx import env as env_lib  # only here: it loads the MuJoCo model stack
+        delta = env_lib.load_delta(env_config.get("delta", "measured"),
+                                   env_config.get("delta_file") or None)
+        mean, std, clip = np.zeros(obs_size), env_lib.observation_scale(delta), NO_CLIP
+    else:
+        mean, std, clip = np.zeros(obs_size), np.ones(obs_size), NO_CLIP
+    # Network output times td3.action_scale is the env's action; with normalized_actions
+    # the env multiplies that by pi/10 (env.py), so the exported action is in rad.
+    action_scale = td3_config.action_scale * (
+        constants.ACTION_SCALE_RAD if env_config.get("normalized_actions", False) else 1.0)
+
+    f32 = lambda x: np.ascontiguousarray(np.asarray(x, np.float32))  # noqa: E731
+    tensors = [("obs_mean", f32(mean)), ("obs_std", f32(std)), ("obs_clip", f32(clip))]
+    layers = []
+    for i, name in enumerate(names):
+        tensors += [(f"{name}/kernel", f32(params[name]["kernel"])),
+                    (f"{name}/bias", f32(params[name]["bias"]))]
+        layers.append({"name": name, "kernel": f"{name}/kernel", "bias": f"{name}/bias",
+                       "in": int(np.shape(params[name]["kernel"])[0]), "out": int(widths[i]),
+                       "activation": "tanh" if name == "out" else "relu"})
+    for name, value in tensors:
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"non-finite values in {name}: refusing to export")
+    return tensors, layers, float(action_scale)
+
+
+def _policy_fn(tensors: Mapping[str, np.ndarray], layers, action_scale: float):
+    """obs (b, 25) -> action (b, 4) in jnp, the constants closed over (baked in)."""
+    consts = {k: jnp.asarray(v) for k, v in tensors.items()}
+    activations = {"relu": jax.nn.relu, "tanh": jnp.tanh}
+
+    def policy(obs):
+        x = jnp.clip((obs - consts["obs_mean"]) / consts["obs_std"],
+                     -consts["obs_clip"], consts["obs_clip"])
+        for layer in layers:
+            x = jnp.dot(x, consts[layer["kernel"]], precision=jax.lax.Precision.HIGHEST)
+            x = activations[layer["activation"]](x + consts[layer["bias"]])
+        return action_scale * x
+
+    return policy
+
+
+def serialize_jax(tensors, layers, action_scale: float,
+                  platforms: Sequence[str] = DEFAULT_PLATFORMS) -> bytearray:
+    """policy.jax: `jax.export` of the jitted policy with a symbolic batch dimension b."""
+    b, = jax.export.symbolic_shape("b")
+    obs_size = len(constants.OBSERVATION_NAMES)
+    exported = jax.export.export(jax.jit(_policy_fn(tensors, layers, action_scale)),
+                                 platforms=tuple(platforms))(
+        jax.ShapeDtypeStruct((b, obs_size), jnp.float32))
+    try:
+        return exported.serialize()
+    except ImportError as err:
+        raise ImportError(f"policy.jax needs the 'flatbuffers' package (pip install "
+                          f"flatbuffers): {err}") from err
+
+
+# --- writing -------------------------------------------------------------------------------
+def build_manifest(tensors, layers, action_scale: float, *, bin_sha256: str,
+                   jax_sha256: str, training_config, td3_config=None, source=None,
+                   platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
+    """policy.json: everything a reader needs besides the numbers in policy.bin."""
+    entries, offset = [], 0
+    for name, value in tensors:
+        entries.append({"name": name, "shape": list(value.shape), "offset": offset,
+                        "size": int(value.size)})
+        offset += int(value.size)
+    return {
+        "format": "lehpa_mjx.policy",
+        "format_version": FORMAT_VERSION,
+        "bin_file": BIN_NAME,
+        "dtype": "float32",
+        "byte_order": "little",
+        "num_elements": offset,
+        "sha256": bin_sha256,
+        "bin_order": BIN_ORDER,
+        "kernel_layout": "(in, out), C order: y = x @ kernel + bias",
+        "tensors": entries,
+        "forward": FORWARD,
+        "normalizer": {"mean": "obs_mean", "std": "obs_std", "clip": "obs_clip"},
+        "layers": list(layers),
+        "activations": [layer["activation"] for layer in layers],
+        "observation_size": len(constants.OBSERVATION_NAMES),
+        "action_size": len(constants.ACTION_JOINTS),
+        "action_scale": action_scale,
+        "action_unit": "rad",
+        "action_meaning": ("joint angle increment; joint target = increment + current exo "
+                           "joint angle (SPEC section 5), one action per 40 ms (25 Hz)"),
+        "action_joints": list(constants.ACTION_JOINTS),
+        "observations": [{"name": n, "unit": u} for n, u in
+                         zip(constants.OBSERVATION_NAMES, constants.OBSERVATION_UNITS)],
+        "policy_dt_s": constants.POLICY_DT_S,
+        "jax_file": JAX_NAME,
+        "jax_sha256": jax_sha256,
+        "jax_platforms": list(platforms),
+        "jax_input": {"shape": ["b", len(constants.OBSERVATION_NAMES)], "dtype": "float32"},
+        "training_config": training_config,
+        "td3_config": td3_config,
+        "source": source,
+        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "versions": {"jax": jax.__version__, "numpy": np.__version__,
+                     "python": platform.python_version()},
+    }
+
+
+def export_params(out_dir, actor_params, normalizer, td3_config: td3_train.TD3Config, *,
+                  training_config: Optional[Mapping[str, Any]] = None,
+                  env_config: Optional[Mapping[str, Any]] = None, td3_config_json=None,
+                  source: Optional[Mapping[str, Any]] = None,
+                  platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
+    """Writes policy.bin, policy.jax and policy.json of in-memory parameters; returns the manifest.
+
+    `normalizer`: a td3 NormalizerState or a dict with count, mean, summed_sq_dev.
+    `training_config` defaults to `td3_config.to_dict()`.
+    """
+    if isinstance(normalizer, td3_networks.NormalizerState):
+        normalizer = {"count": normalizer.count, "mean": normalizer.mean,
+                      "summed_sq_dev": normalizer.summed_sq_dev}
+    tensors, layers, action_scale = flatten_policy(actor_params, normalizer, td3_config, env_config)
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    flat = np.concatenate([v.reshape(-1) for _, v in tensors]).astype(policy_numpy.DTYPE)
+    flat.tofile(out_dir / BIN_NAME)
+    (out_dir / JAX_NAME).write_bytes(serialize_jax(dict(tensors), layers, action_scale, platforms))
+    manifest = build_manifest(
+        tensors, layers, action_scale, bin_sha256=sha256_file(out_dir / BIN_NAME),
+        jax_sha256=sha256_file(out_dir / JAX_NAME),
+        training_config=dict(training_config) if training_config is not None
+        else td3_config.to_dict(), td3_config=td3_config_json, source=source, platforms=platforms)
+    (out_dir / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def export(source, out_dir, *, step: Optional[int] = None, config_path=None,
+           platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
+    """Exports the policy of a run, checkpoint or policy directory; returns the manifest."""
+    src = resolve_source(source, step)
+    config_file, config, td3_json = find_config(src.item_dir, config_path)
+    td3_config, env_config = learner_config(config, td3_json)
+    actor_params, normalizer = read_policy_params(src)
+    return export_params(
+        out_dir, actor_params, normalizer, td3_config, training_config=config,
+        env_config=env_config, td3_config_json=td3_json, platforms=platforms,
+        source={"path": str(pathlib.Path(source).absolute()), "item": str(src.item_dir.absolute()),
+                "kind": src.kind, "step": src.step, "config": str(config_file.absolute())})
+
+
+# --- reading policy.jax ------------------------------------------------------------------------
+class JaxPolicy:
+    """`policy(obs) -> action` of a deserialised policy.jax; (25,) or (n, 25) float32."""
+
+    def __init__(self, exported: jax.export.Exported):
+        self.exported = exported
+        self.call = jax.jit(exported.call)  # (b, 25) -> (b, 4)
+        self.observation_size = exported.in_avals[0].shape[-1]
+        self.device = _device_for(exported.platforms)
+
+    def __call__(self, obs) -> jax.Array:
+        x = np.asarray(obs, np.float32)
+        if x.ndim not in (1, 2) or x.shape[-1] != self.observation_size:
+            raise ValueError(f"obs must be ({self.observation_size},) or "
+                             f"(n, {self.observation_size}), got shape {x.shape}")
+        x = jax.device_put(x if x.ndim == 2 else x[None], self.device)
+        out = self.call(x)
+        return out if np.ndim(obs) == 2 else out[0]
+
+
+def _device_for(platforms: Sequence[str]) -> jax.Device:
+    """A local device of one of the platforms policy.jax was exported for."""
+    for name in platforms:
+        try:
+            return jax.devices(name)[0]
+        except RuntimeError:
+            continue
+    raise RuntimeError(f"policy.jax was exported for {list(platforms)}; no such device here "
+                       f"(re-export with --platform)")
+
+
+def load_jax(directory) -> JaxPolicy:
+    """The policy.jax of an exported directory, its hash checked against policy.json."""
+    directory = pathlib.Path(directory)
+    manifest = policy_numpy.read_manifest(directory)
+    path = directory / manifest.get("jax_file", JAX_NAME)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found (named by {directory / MANIFEST_NAME})")
+    actual = sha256_file(path)
+    if actual != manifest.get("jax_sha256"):
+        raise PolicyFileError(f"{path} fails its integrity check (truncated or altered?): SHA-256 "
+                              f"is {actual}, {directory / MANIFEST_NAME} expects "
+                              f"{manifest.get('jax_sha256')}")
+    return JaxPolicy(jax.export.deserialize(bytearray(path.read_bytes())))
+
+
+def load_jnp(directory):
+    """(policy(obs) in jnp, manifest) from policy.bin (hash checked): traceable, so it can
+    run inside a jitted, vmapped rollout on any backend (policy.jax is CPU-only)."""
+    manifest = policy_numpy.read_manifest(directory)
+    tensors = policy_numpy.load_tensors(directory, manifest)
+    return _policy_fn(tensors, manifest["layers"], float(manifest["action_scale"])), manifest
+
+
+# --- latency ---------------------------------------------------------------------------------
+def cpu_name() -> str:
+    """The CPU's model name (/proc/cpuinfo), else platform's."""
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def cpu_slug(name: Optional[str] = None) -> str:
+    """'Intel(R) Xeon(R) Processor' -> 'intel_xeon_processor'."""
+    name = re.sub(r"\((r|tm)\)|@.*$", "", (name or cpu_name()).lower())
+    return re.sub(r"[^a-z0-9]+", "_", name).strip("_") or "unknown"
+
+
+def _timings_us(fn, inputs, warmup: int) -> dict:
+    for x in inputs[:warmup]:
+        fn(x)
+    times = np.empty(len(inputs))
+    for i, x in enumerate(inputs):
+        start = time.perf_counter_ns()
+        fn(x)
+        times[i] = (time.perf_counter_ns() - start) * 1e-3
+    return {"median_us": float(np.median(times)), "p99_us": float(np.percentile(times, 99)),
+            "mean_us": float(np.mean(times)), "min_us": float(np.min(times)),
+            "max_us": float(np.max(times)), "n": len(inputs)}
+
+
+def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
+    """Single-observation latency (us) of the numpy loader and of policy.jax on the CPU.
+
+    numpy: `load_flat(directory)(obs)`, obs (25,). jax: the deserialised function's
+    `.call`, jitted, on a (1, 25) numpy obs, `.block_until_ready()`. Observations
+    are drawn around the normaliser's mean, one per call.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    directory = pathlib.Path(directory)
+    flat = load_flat(directory)
+    jax_policy = load_jax(directory)
+    rng = np.random.default_rng(0)
+    obs = (flat.obs_mean + flat.obs_std * rng.standard_normal((n, flat.observation_size))
+           ).astype(np.float32)
+    if "cpu" not in jax_policy.exported.platforms:
+        raise ValueError(f"{directory / JAX_NAME} is not exported for the CPU "
+                         f"({jax_policy.exported.platforms})")
+    call = jax.jit(jax_policy.exported.call)
+    numpy_us = _timings_us(flat, list(obs), warmup)
+    with jax.default_device(jax.devices("cpu")[0]):
+        jax_us = _timings_us(lambda x: call(x).block_until_ready(), [o[None] for o in obs], warmup)
+        ok = bool(np.allclose(np.asarray(call(obs)), flat(obs), atol=1e-6, rtol=0))
+    manifest = flat.manifest
+    params = sum(t["size"] for t in manifest["tensors"] if "/" in t["name"])
+    return {
+        "device": cpu_name(),
+        "cpu_count": os.cpu_count(),
+        "load_average_1m": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "platform": platform.platform(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "policy_dir": str(directory.absolute()),
+        "network": [manifest["observation_size"]] + [layer["out"] for layer in manifest["layers"]],
+        "activations": manifest["activations"],
+        "parameters": int(params),
+        "numpy_loader": numpy_us,
+        "jax_export": jax_us,
+        "numpy_matches_jax_1e-6": ok,
+        "budget_us": constants.POLICY_DT_S * 1e6,
+        "versions": {"jax": jax.__version__, "numpy": np.__version__,
+                     "python": platform.python_version()},
+        "method": ("single observation per call, perf_counter_ns around each call, "
+                   f"{warmup} warm-up calls first; jax: jax.jit(Exported.call) on a (1, 25) "
+                   "numpy array, .block_until_ready(), CPU backend"),
+    }
+
+
+def write_latency_result(result: Mapping[str, Any],
+                         results_dir=constants.RESULTS_DIR) -> pathlib.Path:
+    """experiments/results/export_latency_<cpu>.json."""
+    results_dir = pathlib.Path(results_dir)
+    results_dir.mkdir(parents=True, exist_ok=True)
+    path = results_dir / f"export_latency_{cpu_slug(result.get('device'))}.json"
+    path.write_text(json.dumps(dict(result), indent=2) + "\n")
+    return path
+
+
+# --- command line ------------------------------------------------------------------------
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m lehpa_mjx.export", description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("source", nargs="?", type=pathlib.Path,
+                        help="run, checkpoints, checkpoints/<step> or policy directory")
+    parser.add_argument("--out", type=pathlib.Path, help="directory for policy.bin/.json/.jax")
+    parser.add_argument("--step", type=int, help="export checkpoints/<step> of a run directory")
+    parser.add_argument("--config", type=pathlib.Path, help="training config.json (default: found)")
+    parser.add_argument("--platform", action="append", dest="platforms",
+                        help="policy.jax platform (repeatable; default cpu)")
+    parser.add_argument("--bench", type=pathlib.Path, metavar="DIR",
+                        help="time single-observation inference of an exported DIR")
+    parser.add_argument("--n", type=int, default=2000, help="timed calls per loader (--bench)")
+    parser.add_argument("--results-dir", type=pathlib.Path, default=constants.RESULTS_DIR,
+                        help="where --bench writes export_latency_<cpu>.json")
+    args = parser.parse_args(argv)
+    if args.source is None and args.bench is None:
+        parser.error("give SOURCE --out DIR to export, or --bench DIR")
+    if args.source is not None:
+        if args.out is None:
+            parser.error("SOURCE needs --out DIR")
+        manifest = export(args.source, args.out, step=args.step, config_path=args.config,
+                          platforms=tuple(args.platforms or DEFAULT_PLATFORMS))
+        src = manifest["source"]
+        print(f"exported {src['kind']} {src['item']} -> {args.out}/ ({BIN_NAME}: "
+              f"{manifest['num_elements']} float32, sha256 {manifest['sha256'][:16]}..; "
+              f"{MANIFEST_NAME}; {JAX_NAME})")
+    if args.bench is not None:
+        result = bench_latency(args.bench, n=args.n)
+        path = write_latency_result(result, args.results_dir)
+        print(json.dumps(result, indent=2))
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

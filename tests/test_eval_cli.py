@@ -1,0 +1,57 @@
+"""The evaluation command end to end on the CPU (short: 2 cycles, all five speeds)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lehpa_mjx import constants
+from lehpa_mjx.eval import __main__ as eval_cli
+from lehpa_mjx.eval import protocol
+
+
+@pytest.fixture(scope="module")
+def oracle_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval_oracle")
+    assert eval_cli.main(["--policy", "oracle", "--cycles", "2", "--out", str(out)]) == 0
+    return out, json.loads((out / "report.json").read_text())
+
+
+def test_report_has_every_key_and_figure(oracle_report):
+    out, report = oracle_report
+    for key in ("global_ratio", "global_ratio_both_legs", "speeds_kmh", "terminated", "policy", "config",
+                "components", "oracle_global_ratio"):
+        assert key in report
+    assert report["speeds_kmh"] == list(constants.EVAL_SPEEDS_KMH)
+    for name in constants.HEI_COMPONENTS:
+        c = report["components"][name]
+        for key in ("rms_policy", "rms_passive", "ratio"):
+            assert len(c[key]) == len(constants.EVAL_SPEEDS_KMH)
+        assert np.isfinite(c["weighted_ratio"])
+        assert all(r > 0 for r in c["rms_passive"])
+    for png in ("rms_back.png", "rms_right_thigh.png", "rms_right_shank.png", "ratios.png",
+                "hei_over_cycle.png", "joint_angles_over_cycle.png"):
+        assert (out / png).stat().st_size > 10_000
+    assert "0.65" in (out / "table.md").read_text()
+    # The oracle tracks the wearer: it must beat passive mode overall.
+    assert report["global_ratio"] < 1.0
+    assert report["global_ratio"] == pytest.approx(report["oracle_global_ratio"])
+
+
+def test_passive_against_itself_is_one(tmp_path):
+    assert eval_cli.main(["--policy", "passive", "--cycles", "1", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["global_ratio"] == pytest.approx(1.0, abs=1e-6)
+    for name in constants.HEI_COMPONENTS:
+        np.testing.assert_allclose(report["components"][name]["ratio"], 1.0, atol=1e-6)
+    assert not any(report["terminated"])
+
+
+def test_missing_policy_is_a_clear_error(tmp_path, capsys):
+    assert eval_cli.main(["--policy", str(tmp_path / "nope"), "--out", str(tmp_path)]) == 2
+    assert "no such file or directory" in capsys.readouterr().err
+
+
+def test_window_is_whole_cycles():
+    # 5 cycles at 2.8 km/h (T = 1.392 s) are 174 policy steps of 40 ms.
+    assert protocol.steps_for(constants.PERIOD_MAX_S, 5, constants.POLICY_DT_S) == 174
