@@ -55,3 +55,25 @@ def test_missing_policy_is_a_clear_error(tmp_path, capsys):
 def test_window_is_whole_cycles():
     # 5 cycles at 2.8 km/h (T = 1.392 s) are 174 policy steps of 40 ms.
     assert protocol.steps_for(constants.PERIOD_MAX_S, 5, constants.POLICY_DT_S) == 174
+
+
+def test_exported_policy_is_evaluated(tmp_path):
+    """`--policy <exported dir>`: an untrained small policy, its manifest's identity in the report."""
+    import jax
+
+    from lehpa_mjx import export
+    from lehpa_mjx.td3 import networks as td3_networks
+    from lehpa_mjx.td3 import train
+
+    config = train.TD3Config(actor_hidden=(16, 16), critic_hidden=(8, 8))
+    nets = train.make_networks_for(len(constants.OBSERVATION_NAMES), len(constants.ACTION_JOINTS), config)
+    params = nets.init_actor(jax.random.key(0))
+    normalizer = td3_networks.normalizer_init(len(constants.OBSERVATION_NAMES))
+    manifest = export.export_params(tmp_path / "policy", params, normalizer, config,
+                                    training_config={"env": {}, "td3": config.to_dict()})
+    out = tmp_path / "eval"
+    assert eval_cli.main(["--policy", str(tmp_path / "policy"), "--cycles", "1", "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["policy"]["kind"] == "exported"
+    assert report["policy"]["sha256"] == manifest["sha256"]
+    assert len(report["terminated"]) == len(constants.EVAL_SPEEDS_KMH)
