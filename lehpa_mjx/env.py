@@ -56,7 +56,7 @@ import numpy as np
 from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 
-from lehpa_mjx import constants, gait, physics
+from lehpa_mjx import config_util, constants, gait, physics
 
 CONTROL_MODES = ("pd", "passive")
 DELTA_KINDS = ("measured", "paper")
@@ -142,13 +142,7 @@ class EnvConfig:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "EnvConfig":
-        if not isinstance(values, Mapping):
-            raise ValueError(f"EnvConfig.from_dict needs a mapping, got {type(values).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown EnvConfig key(s) {unknown}; valid keys: {sorted(known)}")
-        return cls(**values)
+        return config_util.strict_from_dict(cls, values)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -269,21 +269,20 @@ def _add_exo(parent, wearer: Wearer, exo: ExoDesign):
     _add_visual(trunk, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0],
                 fromto=[0, -hip_y, 0, 0, hip_y, 0])
     for side, sign in (("r", -1.0), ("l", 1.0)):
-        th = trunk.add_body(name=f"exo_thigh_{side}", pos=[0, sign * hip_y, 0])
-        _hinge(th, "exo", "hip", side)
-        rg = exo.link_radius_of_gyration_fraction
-        _set_inertial(th, exo.thigh_mass_kg, (0, -exo.link_com_fraction * thigh),
-                      exo.thigh_mass_kg * (rg * thigh) ** 2)
-        _add_visual(th, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0], fromto=[0, 0, 0, 0, 0, -thigh])
-        th.add_site(name=f"exo_thigh_{side}", pos=_xz(0, -exo.thigh_cuff_fraction * thigh, -sign * exo.lateral_offset_m),
-                    size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
-        sh = th.add_body(name=f"exo_shank_{side}", pos=_xz(0, -thigh))
-        _hinge(sh, "exo", "knee", side)
-        _set_inertial(sh, exo.shank_mass_kg, (0, -exo.link_com_fraction * shank),
-                      exo.shank_mass_kg * (rg * shank) ** 2)
-        _add_visual(sh, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0], fromto=[0, 0, 0, 0, 0, -shank])
-        sh.add_site(name=f"exo_shank_{side}", pos=_xz(0, -exo.shank_cuff_fraction * shank, -sign * exo.lateral_offset_m),
-                    size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
+        def link(parent, segment, joint, pos, length, mass, cuff_fraction):
+            """A thigh or shank: hinge at its top, a rod's inertia, the cuff site."""
+            body = parent.add_body(name=f"exo_{segment}_{side}", pos=pos)
+            _hinge(body, "exo", joint, side)
+            _set_inertial(body, mass, (0, -exo.link_com_fraction * length),
+                          mass * (exo.link_radius_of_gyration_fraction * length) ** 2)
+            _add_visual(body, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0],
+                        fromto=[0, 0, 0, 0, 0, -length])
+            body.add_site(name=f"exo_{segment}_{side}", pos=_xz(0, -cuff_fraction * length, -sign * exo.lateral_offset_m),
+                          size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
+            return body
+
+        th = link(trunk, "thigh", "hip", [0, sign * hip_y, 0], thigh, exo.thigh_mass_kg, exo.thigh_cuff_fraction)
+        sh = link(th, "shank", "knee", _xz(0, -thigh), shank, exo.shank_mass_kg, exo.shank_cuff_fraction)
         ft = sh.add_body(name=f"exo_foot_{side}", pos=_xz(0, -shank))
         _hinge(ft, "exo", "ankle", side)
         plate_len = BALL_FRACTION * foot_len

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import tqdm
 
-from lehpa_mjx import constants, env as env_lib
+from lehpa_mjx import config_util, constants, env as env_lib
 from lehpa_mjx import td3 as td3_lib
 
 CONFIG_DIR = constants.REPO_DIR / "experiments" / "configs"
@@ -63,13 +63,7 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "RunConfig":
-        if not isinstance(values, Mapping):
-            raise ValueError(f"RunConfig.from_dict needs a mapping, got {type(values).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown RunConfig key(s) {unknown}; valid keys: {sorted(known)}")
-        return cls(**values)
+        return config_util.strict_from_dict(cls, values)
 
 
 @dataclasses.dataclass(frozen=True)
