@@ -13,7 +13,7 @@ import argparse
 import datetime
 import json
 import pathlib
-import platform
+import os
 import statistics
 import time
 
@@ -25,8 +25,10 @@ from lehpa_mjx import constants, physics
 
 
 def device_description() -> str:
+    from lehpa_mjx.export import cpu_name
+
     d = jax.devices()[0]
-    return f"{d.platform}:{d.device_kind}" + ("" if d.platform == "gpu" else f" ({platform.processor() or 'cpu'})")
+    return f"{d.platform}:{d.device_kind}" if d.platform == "gpu" else f"cpu: {cpu_name()}, {os.cpu_count()} cores"
 
 
 def _median_time(fn, repeats: int) -> float:
