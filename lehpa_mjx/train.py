@@ -322,7 +322,11 @@ def main(argv=None):
           f"{config.run.total_env_steps} env steps, K={config.td3.grad_updates_per_step}, "
           f"batch {config.td3.batch_size}, networks {config.td3.actor_hidden}/{config.td3.critic_hidden}")
     sys.stdout.flush()
-    summary = train(config, run_dir, resume=args.resume is not None, progress=args.progress)
+    try:
+        summary = train(config, run_dir, resume=args.resume is not None, progress=args.progress)
+    except KeyboardInterrupt:  # run_training has saved a checkpoint already
+        print(f"stopped; continue with: make train RESUME={run_dir}", file=sys.stderr)
+        sys.exit(130)
     print(_format_summary(summary))
     print(f"wrote {run_dir}/ (config.json, log.csv, checkpoints/, policy/, summary.json)")
 
