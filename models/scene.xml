@@ -77,20 +77,28 @@
             <inertial pos="0.0535618 0 -0.070442" mass="1.5" diaginertia="0.00421547 0.00421547 0.00421547"/>
             <joint name="exo_ankle_r" axis="0 -1 0"/>
             <geom size="0.0918202 0.076145 0.005" pos="0.0535618 0.03 -0.070442" type="box" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
-            <geom name="exo_contact_r_0" size="0.005" pos="-0.0382584 0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_1" size="0.005" pos="0.0535618 0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_2" size="0.005" pos="0.145382 0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_3" size="0.005" pos="-0.0382584 0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_4" size="0.005" pos="0.0535618 0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_5" size="0.005" pos="0.145382 0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_0" size="0.005" pos="-0.0382584 0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_1" size="0.005" pos="0.00765168 0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_2" size="0.005" pos="0.0535618 0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_3" size="0.005" pos="0.0994718 0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_4" size="0.005" pos="0.145382 0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_5" size="0.005" pos="-0.0382584 0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_6" size="0.005" pos="0.00765168 0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_7" size="0.005" pos="0.0535618 0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_8" size="0.005" pos="0.0994718 0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_r_9" size="0.005" pos="0.145382 0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
             <site name="exo_heel_r" size="0.012" pos="-0.0382584 0.06 -0.065442" rgba="1 0.2 0.2 1"/>
             <site name="exo_toe_r" size="0.012" pos="0.145382 0.06 -0.065442" rgba="1 0.2 0.2 1"/>
-            <site name="exo_contact_r_0" size="0.006" pos="-0.0382584 0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_1" size="0.006" pos="0.0535618 0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_2" size="0.006" pos="0.145382 0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_3" size="0.006" pos="-0.0382584 0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_4" size="0.006" pos="0.0535618 0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_5" size="0.006" pos="0.145382 0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_0" size="0.006" pos="-0.0382584 0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_1" size="0.006" pos="0.00765168 0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_2" size="0.006" pos="0.0535618 0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_3" size="0.006" pos="0.0994718 0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_4" size="0.006" pos="0.145382 0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_5" size="0.006" pos="-0.0382584 0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_6" size="0.006" pos="0.00765168 0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_7" size="0.006" pos="0.0535618 0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_8" size="0.006" pos="0.0994718 0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_9" size="0.006" pos="0.145382 0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
           </body>
         </body>
       </body>
@@ -108,20 +116,28 @@
             <inertial pos="0.0535618 0 -0.070442" mass="1.5" diaginertia="0.00421547 0.00421547 0.00421547"/>
             <joint name="exo_ankle_l" axis="0 -1 0"/>
             <geom size="0.0918202 0.076145 0.005" pos="0.0535618 -0.03 -0.070442" type="box" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
-            <geom name="exo_contact_l_0" size="0.005" pos="-0.0382584 -0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_1" size="0.005" pos="0.0535618 -0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_2" size="0.005" pos="0.145382 -0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_3" size="0.005" pos="-0.0382584 -0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_4" size="0.005" pos="0.0535618 -0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_5" size="0.005" pos="0.145382 -0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_0" size="0.005" pos="-0.0382584 -0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_1" size="0.005" pos="0.00765168 -0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_2" size="0.005" pos="0.0535618 -0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_3" size="0.005" pos="0.0994718 -0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_4" size="0.005" pos="0.145382 -0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_5" size="0.005" pos="-0.0382584 -0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_6" size="0.005" pos="0.00765168 -0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_7" size="0.005" pos="0.0535618 -0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_8" size="0.005" pos="0.0994718 -0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
+            <geom name="exo_contact_l_9" size="0.005" pos="0.145382 -0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
             <site name="exo_heel_l" size="0.012" pos="-0.0382584 -0.06 -0.065442" rgba="1 0.2 0.2 1"/>
             <site name="exo_toe_l" size="0.012" pos="0.145382 -0.06 -0.065442" rgba="1 0.2 0.2 1"/>
-            <site name="exo_contact_l_0" size="0.006" pos="-0.0382584 -0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_1" size="0.006" pos="0.0535618 -0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_2" size="0.006" pos="0.145382 -0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_3" size="0.006" pos="-0.0382584 -0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_4" size="0.006" pos="0.0535618 -0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_5" size="0.006" pos="0.145382 -0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_0" size="0.006" pos="-0.0382584 -0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_1" size="0.006" pos="0.00765168 -0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_2" size="0.006" pos="0.0535618 -0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_3" size="0.006" pos="0.0994718 -0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_4" size="0.006" pos="0.145382 -0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_5" size="0.006" pos="-0.0382584 -0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_6" size="0.006" pos="0.00765168 -0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_7" size="0.006" pos="0.0535618 -0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_8" size="0.006" pos="0.0994718 -0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_9" size="0.006" pos="0.145382 -0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
           </body>
         </body>
       </body>
