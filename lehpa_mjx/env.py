@@ -283,7 +283,7 @@ class ExoEnv(brax_base.Env):
     def reset_to(self, phase0, period_s) -> brax_base.State:
         """A fresh episode at a given phase (cycles) and period (s)."""
         phys = self.model.reset(phase0, period_s)
-        hei, gap = self._hei_and_gap(phys)
+        hei, gap = self.model.hei_and_back_gap(phys)
         pipeline = EnvPipelineState(physics=phys, filtered_target=phys.exo_qpos[self.joint_dof],
                                     step=jnp.zeros((), jnp.int32))
         zero = jnp.zeros((), jnp.float32)
@@ -323,7 +323,7 @@ class ExoEnv(brax_base.Env):
         (phys, filtered, max_torque, hei_sum, hei_sq_sum), _ = jax.lax.scan(
             substep, carry0, None, length=cfg.substeps_per_step)
 
-        hei, gap = self._hei_and_gap(phys)
+        hei, gap = self.model.hei_and_back_gap(phys)
         obs = self._observation(phys, hei)
         reward_hei = hei_sum / cfg.substeps_per_step if cfg.reward_hei == "mean" else hei
         finite = jnp.all(jnp.isfinite(obs)) & jnp.all(jnp.isfinite(reward_hei)) & _all_finite(phys)
@@ -348,13 +348,6 @@ class ExoEnv(brax_base.Env):
             obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
 
     # --- pieces -----------------------------------------------------------------------
-    def _hei_and_gap(self, phys: physics.PhysicsState):
-        """The 11 HEI components and the back vertical gap, from one kinematics pass."""
-        d, points, jacp = self.model.exo_kinematics(phys.exo_qpos, phys.exo_qvel)
-        out = self.model.interaction(phys, d, points, jacp)
-        hei, h_sites, pos2 = out[2], out[5], out[7]
-        return hei, pos2[0, 1] - h_sites[0, 1]
-
     def _observation(self, phys, hei):
         obs = jnp.concatenate([physics.exo_joint_state(phys), hei]).astype(jnp.float32)
         return obs / self.obs_scale if self.config.scale_observations else obs

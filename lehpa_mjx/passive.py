@@ -40,9 +40,8 @@ def passive_rollout(model: physics.CoupledModel, speeds_kmh, n_substeps: int, re
     return final, jax.tree.map(np.asarray, infos)
 
 
-def termination_flags(model: physics.CoupledModel, infos, exo_pitch):
+def termination_flags(infos, exo_pitch):
     """Early-termination conditions of SPEC §5 at each recorded sample: (n_envs, T) bool."""
-    del model
     return (np.abs(exo_pitch) > constants.MAX_ABS_EXO_PITCH_RAD) | (
         np.abs(infos.back_vertical_gap_m) > constants.MAX_BACK_VERTICAL_GAP_M)
 
@@ -77,7 +76,7 @@ def stance_slides_m(contact_x, contact_normal, points_per_foot: int, stance_load
 
 def summarise(model, speeds_kmh, infos, exo_pitch, samples_per_cycle, cycles):
     """Per-speed max/RMS over the cycles after the first, termination, slides."""
-    terminated = termination_flags(model, infos, exo_pitch)
+    terminated = termination_flags(infos, exo_pitch)
     points_per_foot = model.n_contact // 2
     out = {"speeds_kmh": list(speeds_kmh), "cycles": cycles, "components": list(constants.HEI_COMPONENTS),
            "per_speed": []}

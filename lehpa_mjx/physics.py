@@ -20,7 +20,7 @@ One substep (dt = 0.5 ms), pure and jittable, vmapped over environments:
 Integration: semi-implicit Euler, as MuJoCo's Euler integrator.
 
 Public entry points: `CoupledModel` (built once), `reset`, `substep`,
-`hei_components`, `exo_joint_state`, `simulate`.
+`hei_components`, `hei_and_back_gap`, `exo_joint_state`, `simulate`.
 """
 
 import dataclasses
@@ -320,17 +320,18 @@ class CoupledModel:
         return new_state, info
 
     # --- observation helpers -----------------------------------------------------
+    def hei_and_back_gap(self, state: PhysicsState):
+        """The 11 HEI components (constants.HEI_COMPONENTS) of a state and the vertical
+        gap between the two sides of the back interface (exo - human, m), from one
+        kinematics pass."""
+        d, points, jacp = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
+        out = self.interaction(state, d, points, jacp)
+        hei, human_sites, points2 = out[2], out[5], out[7]
+        return hei, points2[0, 1] - human_sites[0, 1]
+
     def hei_components(self, state: PhysicsState) -> jax.Array:
         """The 11 HEI components (constants.HEI_COMPONENTS) of a state."""
-        d, points, jacp = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
-        return self.interaction(state, d, points, jacp)[2]
-
-    def back_vertical_gap(self, state: PhysicsState) -> jax.Array:
-        """Vertical gap between the two sides of the back interface, m (exo - human)."""
-        d = mjx.kinematics(self.mjx_exo, self.mjx_data0.replace(qpos=state.exo_qpos))
-        q, _, _ = gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)
-        human_back = self.human.sites(state.human_root_pos, q)[0][0]
-        return d.site_xpos[self.hei_site_ids[0], 2] - human_back[1]
+        return self.hei_and_back_gap(state)[0]
 
     def human_angles(self, state: PhysicsState) -> jax.Array:
         """The human's 7 joint angles (gait.JOINT_NAMES) at the state's time."""
