@@ -163,6 +163,8 @@ class TrainState:
 class TD3(NamedTuple):
     init: Callable  # (rng) -> TrainState, jitted
     train_chunk: Callable  # (TrainState, num_iterations) -> (TrainState, metrics), jitted, donates
+    init_fn: Callable  # the same two, not jitted: to vmap over seeds or wrap otherwise
+    chunk_fn: Callable
 
 
 _ACC_KEYS = ("episodes", "return_sum", "length_sum", "terminations", "reward_sum",
@@ -355,7 +357,8 @@ def make_train(env, config: TD3Config) -> TD3:
         return ts, metrics
 
     return TD3(init=jax.jit(init),
-               train_chunk=jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+               train_chunk=jax.jit(train_chunk, static_argnums=1, donate_argnums=0),
+               init_fn=init, chunk_fn=train_chunk)
 
 
 # --- checkpoints and policy export -----------------------------------------------
