@@ -19,8 +19,10 @@ One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
     (SPEC §5 passive mode: a zero increment is not zero torque).
   * reward, Eq. (3)-(4): r = sum_i w_i exp(-sum_j k_ij (F_ij / Delta_ij)^2) with
     Table 3's w and k (constants.REWARD_*), on the HEI at the end of the policy
-    step (`reward_hei="end"`, default) or on their mean over its substeps
-    (`"mean"`, the HEI at the start of each substep). Delta: `"measured"` (0.9 x
+    step (`reward_hei="end"`, default), on their mean over its substeps
+    (`"mean"`, the HEI at the start of each substep), or on their RMS over its
+    substeps (`"rms"`: the exponent is then k mean(F^2) / Delta^2, the square
+    the evaluation's Eq. (6) integrates, short heel-strike peaks included). Delta: `"measured"` (0.9 x
     the passive maximum of this model, `delta_measured` of
     experiments/results/passive/passive.json, written by `python -m
     lehpa_mjx.passive`) or `"paper"` (constants.PAPER_DELTA, Table 3).
@@ -60,7 +62,7 @@ from lehpa_mjx import config_util, constants, gait, physics
 
 CONTROL_MODES = ("pd", "passive")
 DELTA_KINDS = ("measured", "paper")
-REWARD_HEI_MODES = ("end", "mean")
+REWARD_HEI_MODES = ("end", "mean", "rms")
 PASSIVE_JSON = constants.RESULTS_DIR / "passive" / "passive.json"
 
 # Exo qpos/qvel indices of the 14 observed signals' angles: pitch, then the 6 joints.
@@ -103,7 +105,7 @@ class EnvConfig:
     filter_cutoff_hz: float = 8.0  # first-order low-pass on the target; 0 = none
     delta: str = "measured"  # "measured" (passive.json) or "paper" (Table 3)
     delta_file: str = ""  # passive.json with `delta_measured`; "" = PASSIVE_JSON
-    reward_hei: str = "end"  # "end" of the policy step or "mean" over its substeps
+    reward_hei: str = "end"  # HEI of the reward: "end" of the policy step, "mean" or "rms" over it
     horizon_s: float = constants.EPISODE_HORIZON_S  # time limit (truncation)
     time_limit: bool = True  # False: never truncates (Brax's EpisodeWrapper owns the limit)
     substeps_per_step: int = constants.SUBSTEPS_PER_POLICY_STEP  # 2 kHz / 25 Hz
@@ -325,7 +327,8 @@ class ExoEnv(brax_base.Env):
 
         hei, gap = self.model.hei_and_back_gap(phys)
         obs = self._observation(phys, hei)
-        reward_hei = hei_sum / cfg.substeps_per_step if cfg.reward_hei == "mean" else hei
+        reward_hei = {"end": hei, "mean": hei_sum / cfg.substeps_per_step,
+                      "rms": jnp.sqrt(hei_sq_sum / cfg.substeps_per_step)}[cfg.reward_hei]
         finite = jnp.all(jnp.isfinite(obs)) & jnp.all(jnp.isfinite(reward_hei)) & _all_finite(phys)
         pitch = phys.exo_qpos[PITCH_INDEX]
         terminated = ((jnp.abs(pitch) > constants.MAX_ABS_EXO_PITCH_RAD)

@@ -126,6 +126,18 @@ def test_step_reward_is_eq3_on_the_final_hei(env, jit_step, start):
     np.testing.assert_allclose(state.obs[:14], physics.exo_joint_state(state.pipeline_state.physics))
 
 
+def test_rms_reward_is_eq3_on_the_substep_rms(env, model, start):
+    """reward_hei="rms": Eq. (3) on sqrt(mean over the 80 substeps of F^2), Table 3 Delta."""
+    rms_env = env_lib.ExoEnv(dataclasses.replace(env.config, reward_hei="rms", delta="paper"), model)
+    state = jax.jit(rms_env.step)(start, jnp.array([0.1, -0.1, 0.05, 0.0]))
+    hei_rms = np.sqrt(np.asarray(state.info["hei_sq_mean"], np.float64))
+    paper_delta = env_lib.load_delta("paper").tolist()
+    assert float(state.reward) == pytest.approx(hand_reward(hei_rms, paper_delta), rel=1e-5)
+    # Not the end-of-step value: the force changed within the step.
+    end_reward = hand_reward(np.asarray(state.obs[14:], np.float64), paper_delta)
+    assert abs(float(state.reward) - end_reward) > 1e-3
+
+
 # --- episode flags -----------------------------------------------------------------------
 def test_time_limit_is_a_truncation_not_a_termination(jit_step, start):
     state = start
@@ -297,8 +309,9 @@ def test_config_errors_are_clear():
         train_lib.main(["--config", '{"env": {"bogus": 1}}'])
     with pytest.raises(FileNotFoundError, match="known names"):
         train_lib.load_config("no_such_config")
-    for name in ("cpu", "gpu", "paper"):
+    for name in ("cpu", "gpu", "paper", "best"):
         _, config = train_lib.load_config(name)
-        assert config.env.delta == "measured" and config.env.horizon_steps == 125
+        assert config.env.delta == ("paper" if name == "best" else "measured")
+        assert config.env.horizon_steps == 125
         assert config.env.substeps_per_step == constants.SUBSTEPS_PER_POLICY_STEP
     assert train_lib.load_config("paper")[1].td3.actor_hidden == (512, 512)

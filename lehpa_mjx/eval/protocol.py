@@ -42,21 +42,62 @@ def steps_for(period_s: float, cycles: float, policy_dt_s: float) -> int:
     return int(round(cycles * period_s / policy_dt_s))
 
 
-def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
-              speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = constants.EVAL_CYCLES,
-              warmup_cycles: int = 1, model=None) -> SweepResult:
-    """Passive, oracle and (if given) `policy_fn(obs (25,)) -> action (4,)` at each speed."""
-    pd_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="pd", time_limit=False), model)
-    passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", time_limit=False),
-                                 pd_env.model)
-    dt = pd_env.dt
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """Step counts and masks shared by every controller of a sweep."""
+
+    periods: np.ndarray  # (n_speeds,) s
+    n_steps: int  # policy steps run at every speed (the slowest speed's warm-up + window)
+    measured: np.ndarray  # (n_speeds, n_steps) bool: step inside the measurement window
+    alive_window: np.ndarray  # (n_speeds, n_steps) bool: terminations count up to the window's end
+
+
+def _plan(speeds_kmh, cycles: int, warmup_cycles: int, dt: float) -> _Plan:
     periods = np.array([constants.period_from_speed_kmh(v) for v in speeds_kmh])
     n_steps = max(steps_for(p, warmup_cycles + cycles, dt) for p in periods)
     start = np.array([steps_for(p, warmup_cycles, dt) for p in periods])
     stop = np.array([steps_for(p, warmup_cycles + cycles, dt) for p in periods])
     step_index = np.arange(1, n_steps + 1)
     measured = (step_index[None] > start[:, None]) & (step_index[None] <= stop[:, None])
-    alive_window = step_index[None] <= stop[:, None]  # terminations count up to the window's end
+    return _Plan(periods, n_steps, measured, step_index[None] <= stop[:, None])
+
+
+def _rollout(env, action_fn, state, n_steps: int):
+    """Per policy step: HEI mean square over its substeps, HEI at its end, termination,
+    exo and human angles of the powered joints, time."""
+    def body(s, _):
+        s = env.step(s, action_fn(s))
+        joints = s.pipeline_state.physics.exo_qpos[env.joint_dof]
+        human = env.model.human_angles(s.pipeline_state.physics)[env_lib.HUMAN_ANGLE_INDEX]
+        return s, (s.info["hei_sq_mean"], s.obs[-len(constants.HEI_COMPONENTS):],
+                   s.metrics["termination"], joints, human, s.pipeline_state.physics.time_s)
+    return jax.lax.scan(body, state, None, length=n_steps)[1]
+
+
+def _pd_env(env_config, model=None):
+    return env_lib.ExoEnv(dataclasses.replace(env_config, control="pd", time_limit=False), model)
+
+
+def _start_states(env, plan: _Plan):
+    """Phase 0 (right heel strike) at each speed's period: (n_speeds,) env states."""
+    return jax.vmap(env.reset_to)(jnp.zeros(len(plan.periods)),
+                                  jnp.asarray(plan.periods, jnp.float32))
+
+
+def _rms_in_window(hei_sq, measured):
+    """Eq. (6) over the window from per-step mean squares (..., n_speeds, n_steps, 11)."""
+    window = measured[:, :, None]
+    return ((hei_sq * window).sum(axis=-2) / window.sum(axis=-2)) ** 0.5  # numpy or jnp
+
+
+def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+              speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = constants.EVAL_CYCLES,
+              warmup_cycles: int = 1, model=None) -> SweepResult:
+    """Passive, oracle and (if given) `policy_fn(obs (25,)) -> action (4,)` at each speed."""
+    pd_env = _pd_env(env_config, model)
+    passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", time_limit=False),
+                                 pd_env.model)
+    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt)
 
     names = ["passive", "oracle"] + (["policy"] if policy_fn is not None else [])
     n_pd = len(names) - 1
@@ -68,34 +109,44 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
             return oracle
         return jnp.where(is_oracle, oracle, jnp.asarray(policy_fn(state.obs), jnp.float32))
 
-    def rollout(env, action_fn, state):
-        def body(s, _):
-            s = env.step(s, action_fn(s))
-            joints = s.pipeline_state.physics.exo_qpos[env.joint_dof]
-            human = env.model.human_angles(s.pipeline_state.physics)[env_lib.HUMAN_ANGLE_INDEX]
-            return s, (s.info["hei_sq_mean"], s.obs[-len(constants.HEI_COMPONENTS):],
-                       s.metrics["termination"], joints, human, s.pipeline_state.physics.time_s)
-        return jax.lax.scan(body, state, None, length=n_steps)[1]
-
     @jax.jit
     def sweep():
-        phase0 = jnp.zeros(len(periods))
-        per = jnp.asarray(periods, jnp.float32)
-        pd_states = jax.vmap(pd_env.reset_to)(phase0, per)  # (speed,)
+        pd_states = _start_states(pd_env, plan)  # (speed,)
         pd_states = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_pd,) + x.shape), pd_states)
         pd_out = jax.vmap(lambda flag, states: jax.vmap(
-            lambda s: rollout(pd_env, lambda st: pd_action(st, flag), s))(states))(use_oracle, pd_states)
-        passive_states = jax.vmap(passive_env.reset_to)(phase0, per)
-        passive_out = jax.vmap(lambda s: rollout(passive_env, passive_env.passive_policy, s))(passive_states)
+            lambda s: _rollout(pd_env, lambda st: pd_action(st, flag), s, plan.n_steps))(states))(
+                use_oracle, pd_states)
+        passive_out = jax.vmap(lambda s: _rollout(passive_env, passive_env.passive_policy, s,
+                                                  plan.n_steps))(_start_states(passive_env, plan))
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out)
 
     hei_sq, hei, term, joints, human, time_s = jax.tree.map(np.asarray, sweep())
-    window = measured[None, :, :, None]
-    rms = np.sqrt((hei_sq * window).sum(axis=2) / window.sum(axis=2))
-    terminated = ((term > 0) & alive_window[None]).any(axis=2)
-    phase = (time_s[0] / periods[:, None]) % 1.0
-    return SweepResult(tuple(names), tuple(speeds_kmh), rms, terminated, phase, measured,
+    rms = _rms_in_window(hei_sq, plan.measured)
+    terminated = ((term > 0) & plan.alive_window[None]).any(axis=2)
+    phase = (time_s[0] / plan.periods[:, None]) % 1.0
+    return SweepResult(tuple(names), tuple(speeds_kmh), rms, terminated, phase, plan.measured,
                        hei, joints, human[0])
+
+
+def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+                      speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = constants.EVAL_CYCLES,
+                      warmup_cycles: int = 1, model=None) -> Callable:
+    """The policy part of `run_sweep` as a pure function of the policy's parameters, for
+    evaluations during training (one compile; vmap it over seeds):
+    `sweep(params) -> (rms (n_speeds, 11), terminated (n_speeds,) bool)` of
+    `policy_apply(params, obs (25,)) -> action (4,)`. Divide by `run_sweep(None).rms[0]`
+    (passive, the same starts) for the ratios of Eq. (7)."""
+    pd_env = _pd_env(env_config, model)
+    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt)
+
+    def sweep(params):
+        def one_speed(state):
+            return _rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)
+        hei_sq, _, term, _, _, _ = jax.vmap(one_speed)(_start_states(pd_env, plan))
+        terminated = jnp.any((term > 0) & plan.alive_window, axis=-1)
+        return _rms_in_window(hei_sq, plan.measured), terminated
+
+    return sweep
 
 
 def nominal_speed_index(speeds_kmh) -> int:

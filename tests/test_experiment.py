@@ -1,0 +1,81 @@
+"""lehpa_mjx.experiment: the goals' logic by hand, and a tiny two-seed run end to end."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from lehpa_mjx import constants, experiment, policy_numpy
+from lehpa_mjx import train as train_lib
+
+N_SPEEDS, N_HEI = len(constants.EVAL_SPEEDS_KMH), len(constants.HEI_COMPONENTS)
+
+
+def _passive_rms():
+    return np.linspace(1.0, 50.0, N_SPEEDS * N_HEI).reshape(N_SPEEDS, N_HEI)
+
+
+def test_goals_by_hand():
+    passive = _passive_rms()
+    no_stop = np.zeros(N_SPEEDS, bool)
+    ev = experiment.evaluation(0.4 * passive, passive, no_stop)
+    # Every ratio 0.4: lambda* = 0.4 * sum_i w_i sum_j k_ij = 0.4.
+    assert ev.global_ratio == pytest.approx(0.4, rel=1e-9)
+    assert ev.max_ratio == pytest.approx(0.4) and ev.best_targets_met and ev.paper_target_met
+    # One Table 4 component at one speed at passive level: lambda* still low, goal missed.
+    worse = 0.4 * passive
+    shank_ft = constants.HEI_COMPONENTS.index("F_tRS")
+    worse[2, shank_ft] = passive[2, shank_ft]
+    ev = experiment.evaluation(worse, passive, no_stop)
+    assert ev.global_ratio < 0.45 and ev.max_ratio == pytest.approx(1.0)
+    assert not ev.best_targets_met and ev.paper_target_met
+    # A left-leg component is not a Table 4 component (Eq. (10) takes the right leg).
+    left = 0.4 * passive
+    left[:, constants.HEI_COMPONENTS.index("F_tLS")] = 2.0 * passive[:, constants.HEI_COMPONENTS.index("F_tLS")]
+    assert experiment.evaluation(left, passive, no_stop).best_targets_met
+    # An early termination at any speed fails both goals and ranks below completed runs.
+    stopped = no_stop.copy()
+    stopped[4] = True
+    ev_stop = experiment.evaluation(0.3 * passive, passive, stopped)
+    assert not ev_stop.paper_target_met and not ev_stop.best_targets_met
+    assert ev_stop.score() < experiment.evaluation(0.9 * passive, passive, no_stop).score()
+    # lambda* of 0.5: the paper's goal, not the best goal.
+    ev = experiment.evaluation(0.5 * passive, passive, no_stop)
+    assert ev.paper_target_met and not ev.best_targets_met
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_two_seeds_train_evaluate_and_export(tmp_path):
+    config = train_lib.TrainConfig.from_dict({
+        "env": {"delta": "paper", "reward_hei": "rms"},
+        "td3": {"preset": "smoke", "num_envs": 4, "warmup_steps": 8},
+        "run": {"chunk_iterations": 4}})
+    summary = experiment.run(config, tmp_path, name="smoke", seeds=2, time_budget_s=3600.0,
+                             max_env_steps=32, eval_every_s=0.0, eval_cycles=1)
+    assert summary["stopped_by"] == "budget" and summary["env_steps_per_seed"] == 32
+    log = _rows(tmp_path / "log.csv")
+    assert [(int(r["seed"]), int(r["env_steps"])) for r in log] == [(0, 16), (1, 16), (0, 32), (1, 32)]
+    curve = _rows(tmp_path / "curve.csv")
+    assert len(curve) == 2 * 3  # an evaluation after each chunk, then the final one
+    assert len(summary["selected"]["global_ratio"]["values"]) == 2
+    lam = [float(r["global_ratio"]) for r in curve]
+    assert all(np.isfinite(lam)) and summary["oracle_global_ratio"] < 1.0
+
+    # Each seed's exported policy; the two seeds are different networks.
+    seeds = [policy_numpy.load_flat(tmp_path / f"seed{k}") for k in range(2)]
+    obs = np.random.default_rng(0).normal(size=(16, 25)).astype(np.float32) * 5.0
+    actions = [policy(obs) for policy in seeds]
+    assert np.abs(actions[0] - actions[1]).max() > 1e-4
+    # The top-level export is the best seed's, and the report is its evaluation.
+    best = summary["best_seed"]
+    top = policy_numpy.load_flat(tmp_path)
+    np.testing.assert_array_equal(top(obs), actions[best])
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["global_ratio"] == pytest.approx(summary["exported"]["global_ratio"], rel=1e-9)
+    assert top.manifest["training_config"]["env"]["reward_hei"] == "rms"
+    assert (tmp_path / "curve.png").stat().st_size > 0
