@@ -30,6 +30,7 @@ Writes into --out:
 """
 
 import argparse
+import concurrent.futures
 import csv
 import dataclasses
 import json
@@ -174,18 +175,27 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
         lambda p, obs: networks.policy(p["actor"], p["normalizer"], obs), config.env,
         cycles=eval_cycles, model=env.model)))
 
+    keys = jax.vmap(jax.random.key)(cfg.seed + jnp.arange(seeds))
+    eval_params = lambda ts: {"actor": ts.learner.actor_params, "normalizer": ts.normalizer}
+    abstract_params = eval_params(jax.eval_shape(init, keys))
+    # The passive/oracle sweep and the evaluation's compile run in threads beside the
+    # training's compile (XLA compiles release the GIL): minutes of wall clock on a GPU.
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=2)
+    baseline_future = pool.submit(protocol.run_sweep, None, config.env, cycles=eval_cycles,
+                                  model=env.model)
+    sweep_future = pool.submit(lambda: policy_sweep.lower(abstract_params).compile())
+    pool.shutdown(wait=False)
+    ts = init(keys)
+
+    def passive_and_oracle():
+        baseline = baseline_future.result()
+        return baseline.rms[0], evaluation(baseline.rms[1], baseline.rms[0], baseline.terminated[1])
+
     def evaluate_all(ts) -> list[Evaluation]:
-        params = {"actor": ts.learner.actor_params, "normalizer": ts.normalizer}
-        rms, terminated = jax.device_get(policy_sweep(params))
+        rms, terminated = jax.device_get(sweep_future.result()(eval_params(ts)))
+        passive_rms, _ = passive_and_oracle()
         return [evaluation(rms[k], passive_rms, terminated[k]) for k in range(seeds)]
 
-    baseline = protocol.run_sweep(None, config.env, cycles=eval_cycles, model=env.model)
-    passive_rms = baseline.rms[0]
-    oracle = evaluation(baseline.rms[1], passive_rms, baseline.terminated[1])
-    tqdm.tqdm.write(f"[{wall():6.1f} s] passive and oracle swept: oracle lambda* "
-                    f"{oracle.global_ratio:.3f}")
-
-    ts = init(jax.vmap(jax.random.key)(cfg.seed + jnp.arange(seeds)))
     log = _Csv(out_dir / "log.csv", LOG_COLUMNS)
     curve = _Csv(out_dir / "curve.csv", CURVE_COLUMNS)
     selected: list = [None] * seeds  # (Evaluation, env_steps, wall, params on the host)
@@ -265,6 +275,8 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
             export.export_params(target, params["actor"], params["normalizer"], cfg,
                                  training_config=config.to_dict(), env_config=config.env.to_dict(),
                                  source=source)
+    passive_rms, oracle = passive_and_oracle()
+    tqdm.tqdm.write(f"oracle lambda* {oracle.global_ratio:.3f}")
     ev_best = selected[best_seed][0]
     summary_eval = metrics.summarise(
         ev_best.rms, passive_rms, terminated=ev_best.terminated.tolist(),
