@@ -3,6 +3,13 @@
 The capacity is the leading dimension of the stored arrays (static); the insert
 index and the fill level are jnp scalars, so the buffer lives inside jit and
 inside the checkpointed train state with no Python-side counters.
+
+With `shards` > 1 the capacity is split into that many equal blocks, one per
+data shard: block s takes the s-th of `shards` equal parts of every inserted
+batch (the s-th group of envs) and is sampled with its own key, so when the
+stored arrays are split over devices on their leading axis (td3.train with a
+mesh) inserts and samples never leave a device. All blocks fill at the same
+rate, so one insert index and fill level serve them all.
 """
 
 import jax
@@ -23,17 +30,25 @@ class Transition:
 
 @struct.dataclass
 class ReplayBuffer:
-    data: Transition  # every leaf (capacity, ...)
-    insert_index: jax.Array  # () int32, slot the next transition goes to
-    size: jax.Array  # () int32, filled slots, <= capacity
+    data: Transition  # every leaf (capacity, ...), `shards` blocks of shard_capacity
+    insert_index: jax.Array  # () int32, slot (within each block) the next transition goes to
+    size: jax.Array  # () int32, filled slots per block, <= shard_capacity
+    shards: int = struct.field(pytree_node=False, default=1)
 
     @property
     def capacity(self) -> int:
         return self.data.reward.shape[0]
 
+    @property
+    def shard_capacity(self) -> int:
+        return self.capacity // self.shards
+
     @classmethod
-    def create(cls, capacity: int, observation_size: int, action_size: int) -> "ReplayBuffer":
-        """An empty float32 buffer of `capacity` transitions."""
+    def create(cls, capacity: int, observation_size: int, action_size: int,
+               shards: int = 1) -> "ReplayBuffer":
+        """An empty float32 buffer of `capacity` transitions in `shards` equal blocks."""
+        if capacity % shards:
+            raise ValueError(f"buffer capacity {capacity} is not divisible by {shards} shards")
         f32 = jnp.float32
         data = Transition(
             obs=jnp.zeros((capacity, observation_size), f32),
@@ -43,24 +58,47 @@ class ReplayBuffer:
             terminated=jnp.zeros((capacity,), f32),
         )
         zero = jnp.zeros((), jnp.int32)
-        return cls(data=data, insert_index=zero, size=zero)
+        return cls(data=data, insert_index=zero, size=zero, shards=shards)
+
+    def _blocks(self, x: jax.Array) -> jax.Array:
+        """(shards * m, ...) -> (shards, m, ...): one row per shard."""
+        return x.reshape((self.shards, -1) + x.shape[1:])
 
     def insert(self, batch: Transition) -> "ReplayBuffer":
-        """Writes a batch (leading dim n <= capacity), overwriting the oldest slots."""
+        """Writes a batch (leading dim n <= capacity), overwriting the oldest slots; the
+        s-th of `shards` equal parts of the batch goes to block s."""
         n = batch.reward.shape[0]
         if n > self.capacity:
             raise ValueError(f"batch of {n} transitions exceeds buffer capacity {self.capacity}")
-        slots = (self.insert_index + jnp.arange(n, dtype=jnp.int32)) % self.capacity
-        data = jax.tree.map(
-            lambda stored, new: stored.at[slots].set(new.astype(stored.dtype)), self.data, batch
-        )
+        if n % self.shards:
+            raise ValueError(f"batch of {n} transitions is not divisible by {self.shards} shards")
+        per_shard, block = n // self.shards, self.shard_capacity
+        slots = (self.insert_index + jnp.arange(per_shard, dtype=jnp.int32)) % block
+
+        def put(stored, new):
+            blocks = self._blocks(stored).at[:, slots].set(self._blocks(new.astype(stored.dtype)))
+            return blocks.reshape(stored.shape)
+
         return self.replace(
-            data=data,
-            insert_index=(self.insert_index + n) % self.capacity,
-            size=jnp.minimum(self.size + n, self.capacity),
+            data=jax.tree.map(put, self.data, batch),
+            insert_index=(self.insert_index + per_shard) % block,
+            size=jnp.minimum(self.size + per_shard, block),
         )
 
     def sample(self, rng: jax.Array, batch_size: int) -> Transition:
-        """Uniform sample with replacement over the filled slots (needs size > 0)."""
-        slots = jax.random.randint(rng, (batch_size,), 0, self.size)
-        return jax.tree.map(lambda stored: stored[slots], self.data)
+        """Uniform sample with replacement over the filled slots (needs size > 0):
+        batch_size / shards from each block with its own key, concatenated in block order."""
+        if batch_size % self.shards:
+            raise ValueError(f"batch of {batch_size} is not divisible by {self.shards} shards")
+        # One block samples with rng itself: the same draws as before there were shards.
+        keys = jax.random.split(rng, self.shards) if self.shards > 1 else rng[None]
+        slots = jax.vmap(lambda key: jax.random.randint(
+            key, (batch_size // self.shards,), 0, self.size))(keys)  # (shards, batch / shards)
+
+        def take(stored):
+            # Per block (a batched gather), so XLA keeps each device's gather local; one
+            # gather over the split axis would become masked gathers and an all-reduce.
+            picked = jax.vmap(lambda block, i: block[i])(self._blocks(stored), slots)
+            return picked.reshape((batch_size,) + stored.shape[1:])
+
+        return jax.tree.map(take, self.data)
