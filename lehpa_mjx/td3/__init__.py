@@ -2,7 +2,8 @@
 
 networks.py: actor, twin critic, observation normaliser. replay.py: circular
 buffer pytree. losses.py: `make_losses`. train.py: `TD3Config`, `make_train`
-(pure, jittable `init` / `train_chunk`), `run_training` (host loop).
+(pure, jittable `init` / `train_chunk`, over the devices of a `make_mesh`),
+`run_training` (host loop).
 """
 
 from lehpa_mjx.td3.train import (
@@ -14,6 +15,7 @@ from lehpa_mjx.td3.train import (
     export_policy,
     load_checkpoint,
     load_policy,
+    make_mesh,
     make_networks_for,
     make_train,
     run_training,

@@ -11,6 +11,16 @@ The environment contract (Brax `brax.envs.base.Env`, unbatched; it is vmapped he
 `observation_size`, `done = 1` on termination or time limit, and
 `info["truncation"] = 1` only on the time limit (absent: never truncates). `reset`
 and `step` must return states of the same pytree structure and dtypes.
+
+Devices: `make_train(env, config, mesh)` runs on the devices of a one-axis
+`jax.sharding.Mesh` (default: a mesh of one device, the same code). The env
+states and the replay data are split over the mesh on their leading axis;
+parameters, optimiser states, normaliser, counters and key are replicated. The
+math is fixed by `TD3Config.data_shards` alone: the envs and the buffer form that
+many groups, each sampled with its own key (replay.py), and the mesh size must
+divide it; so N devices compute what one device computes with the same config,
+up to the order of floating-point sums. The loss is a mean over the whole batch,
+so XLA all-reduces the gradients (and the normaliser's statistics) across devices.
 """
 
 import csv
@@ -23,10 +33,12 @@ from typing import Any, Callable, Mapping, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 import orbax.checkpoint as ocp
 import tqdm
 from flax import struct
+from jax.sharding import NamedSharding, PartitionSpec
 
 from lehpa_mjx import constants
 from lehpa_mjx.td3 import losses as td3_losses
@@ -56,6 +68,7 @@ class TD3Config:
     critic_hidden: tuple[int, ...] = (512, 512)
     action_scale: float = constants.ACTION_SCALE_RAD  # a_max, actions in [-a_max, a_max]
     normalize_observations: bool = True
+    data_shards: int = 1  # env groups and replay blocks, each sampled with its own key
     seed: int = 0
 
     def __post_init__(self):
@@ -76,6 +89,11 @@ class TD3Config:
             raise ValueError(
                 f"TD3Config.num_envs ({self.num_envs}) must not exceed "
                 f"TD3Config.buffer_capacity ({self.buffer_capacity})")
+        for name in ("num_envs", "batch_size", "buffer_capacity"):
+            if getattr(self, name) % self.data_shards:
+                raise ValueError(
+                    f"TD3Config.{name} ({getattr(self, name)}) must be divisible by "
+                    f"TD3Config.data_shards ({self.data_shards})")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "TD3Config":
@@ -122,6 +140,7 @@ _RULES = {  # field: (type, check, what a valid value is)
     "critic_hidden": (tuple, lambda v: len(v) > 0 and min(v) > 0, "a non-empty tuple of ints >= 1"),
     "action_scale": (float, lambda v: 0 < v < math.inf, "a finite float > 0"),
     "normalize_observations": (bool, lambda v: True, "a bool"),
+    "data_shards": (int, _positive, "an int >= 1"),
     "seed": (int, lambda v: v >= 0, "an int >= 0"),
 }
 
@@ -161,7 +180,7 @@ class TrainState:
 
 
 class TD3(NamedTuple):
-    init: Callable  # (rng) -> TrainState, jitted
+    init: Callable  # (rng) -> TrainState, jitted, sharded over the mesh
     train_chunk: Callable  # (TrainState, num_iterations) -> (TrainState, metrics), jitted, donates
     init_fn: Callable  # the same two, not jitted: to vmap over seeds or wrap otherwise
     chunk_fn: Callable
@@ -190,6 +209,29 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+DATA_AXIS = "data"  # the axis of make_mesh's meshes
+
+
+def make_mesh(num_devices: int = 1) -> jax.sharding.Mesh:
+    """A one-axis mesh over the first `num_devices` devices of the default backend."""
+    devices = jax.devices()
+    if not 1 <= num_devices <= len(devices):
+        raise ValueError(f"{num_devices} devices asked for; the {jax.default_backend()} backend "
+                         f"has {len(devices)}")
+    return jax.sharding.Mesh(np.asarray(devices[:num_devices]), (DATA_AXIS,))
+
+
+def _state_sharding(abstract: TrainState, mesh: jax.sharding.Mesh) -> TrainState:
+    """Env states and replay data split over the mesh on their leading axis; all else replicated."""
+    replicated = NamedSharding(mesh, PartitionSpec())
+    split = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
+    sharding = jax.tree.map(lambda _: replicated, abstract)
+    return sharding.replace(
+        buffer=sharding.buffer.replace(data=jax.tree.map(lambda _: split, abstract.buffer.data)),
+        env_state=jax.tree.map(lambda _: split, abstract.env_state),
+        episode_return=split, episode_length=split)
+
+
 def _where_done(done, fresh, stepped):
     """Per env, the fresh state where done else the stepped one."""
     def pick(a, b):
@@ -197,10 +239,18 @@ def _where_done(done, fresh, stepped):
     return jax.tree.map(pick, fresh, stepped)
 
 
-def make_train(env, config: TD3Config) -> TD3:
-    """Pure TD3 `init` and `train_chunk` for a Brax-API env (see the module docstring)."""
+def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None) -> TD3:
+    """Pure TD3 `init` and `train_chunk` for a Brax-API env, jitted over the devices of
+    a one-axis `mesh` (default: make_mesh(1)); see the module docstring."""
     if not isinstance(config, TD3Config):
         raise TypeError(f"config must be a TD3Config, got {type(config).__name__}")
+    mesh = make_mesh(1) if mesh is None else mesh
+    if len(mesh.axis_names) != 1:
+        raise ValueError(f"the mesh must have one axis, got {mesh.axis_names}")
+    if config.data_shards % mesh.size:
+        raise ValueError(
+            f"TD3Config.data_shards ({config.data_shards}) must be a multiple of the mesh's "
+            f"{mesh.size} devices: num_envs, batch_size and buffer_capacity are split over them")
     obs_size, action_size = env.observation_size, env.action_size
     if not isinstance(obs_size, int):
         raise ValueError(f"env.observation_size must be an int (flat obs), got {obs_size!r}")
@@ -227,7 +277,8 @@ def make_train(env, config: TD3Config) -> TD3:
             grad_updates=jnp.zeros((), jnp.int32))
         return TrainState(
             learner=learner, normalizer=td3_networks.normalizer_init(obs_size),
-            buffer=replay.ReplayBuffer.create(config.buffer_capacity, obs_size, action_size),
+            buffer=replay.ReplayBuffer.create(config.buffer_capacity, obs_size, action_size,
+                                              config.data_shards),
             env_state=reset_envs(jax.random.split(k_env, n)),
             episode_return=jnp.zeros((n,), jnp.float32),
             episode_length=jnp.zeros((n,), jnp.int32),
@@ -356,8 +407,11 @@ def make_train(env, config: TD3Config) -> TD3:
         }
         return ts, metrics
 
-    return TD3(init=jax.jit(init),
-               train_chunk=jax.jit(train_chunk, static_argnums=1, donate_argnums=0),
+    sharding = _state_sharding(jax.eval_shape(init, jax.random.key(0)), mesh)
+    replicated = NamedSharding(mesh, PartitionSpec())
+    return TD3(init=jax.jit(init, out_shardings=sharding),
+               train_chunk=jax.jit(train_chunk, static_argnums=1, donate_argnums=0,
+                                   in_shardings=(sharding,), out_shardings=(sharding, replicated)),
                init_fn=init, chunk_fn=train_chunk)
 
 
@@ -368,17 +422,21 @@ def _checkpoint_manager(directory: pathlib.Path, max_to_keep: int) -> ocp.Checkp
     return ocp.CheckpointManager(directory.absolute(), options=options)
 
 
-def _abstract_state(env, config: TD3Config):
-    return jax.eval_shape(make_train(env, config).init, jax.random.key(config.seed))
+def _abstract_state(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None):
+    """Shapes, dtypes and shardings of the TrainState: orbax restores onto them."""
+    return jax.eval_shape(make_train(env, config, mesh).init, jax.random.key(config.seed))
 
 
-def load_checkpoint(run_dir, env, config: TD3Config, step: Optional[int] = None) -> TrainState:
-    """The train state saved at env step `step` (default: the latest) of `run_dir`."""
+def load_checkpoint(run_dir, env, config: TD3Config, step: Optional[int] = None,
+                    mesh: Optional[jax.sharding.Mesh] = None) -> TrainState:
+    """The train state saved at env step `step` (default: the latest) of `run_dir`,
+    sharded over `mesh` as make_train(env, config, mesh) shards it."""
     with _checkpoint_manager(pathlib.Path(run_dir) / "checkpoints", 1) as manager:
         step = manager.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {pathlib.Path(run_dir) / 'checkpoints'}")
-        return manager.restore(step, args=ocp.args.StandardRestore(_abstract_state(env, config)))
+        return manager.restore(
+            step, args=ocp.args.StandardRestore(_abstract_state(env, config, mesh)))
 
 
 def export_policy(path, train_state: TrainState) -> None:
@@ -462,6 +520,7 @@ def run_training(
     resume: bool = False,
     progress: bool = True,
     config_file: str = "config.json",
+    mesh: Optional[jax.sharding.Mesh] = None,
 ) -> TrainState:
     """Trains until `total_env_steps` (rounded up to whole chunks); returns the final state.
 
@@ -470,7 +529,8 @@ def run_training(
     checkpoints/<env_steps>/ (orbax, the full TrainState) and policy/ (export_policy).
     `resume=True` continues exactly from the latest checkpoint (or starts fresh if none).
     Ctrl-C saves a checkpoint and re-raises; a non-finite state stops with
-    FloatingPointError without checkpointing it.
+    FloatingPointError without checkpointing it. `mesh`: the devices (make_train); a
+    run may resume on another number of devices, as the math is fixed by the config.
     """
     run_dir = pathlib.Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -479,10 +539,10 @@ def run_training(
         manager.close()
         raise ValueError(f"{run_dir} has checkpoints: pass resume=True or use a fresh run_dir")
     _write_config(run_dir, config, resume, config_file)
-    td3 = make_train(env, config)
+    td3 = make_train(env, config, mesh)
     if manager.latest_step() is not None:
         ts = manager.restore(manager.latest_step(),
-                             args=ocp.args.StandardRestore(_abstract_state(env, config)))
+                             args=ocp.args.StandardRestore(_abstract_state(env, config, mesh)))
     else:
         ts = td3.init(jax.random.key(config.seed))
     env_steps = start_env_steps = int(ts.iteration) * config.num_envs
