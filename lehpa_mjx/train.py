@@ -1,14 +1,17 @@
 """`make train`: TD3 (lehpa_mjx.td3) on the E2EDRL environment (lehpa_mjx.env).
 
   python -m lehpa_mjx.train [--config NAME_OR_JSON] [--run-dir runs/<name>]
-                            [--resume RUN_DIR] [--total-steps N] [--progress]
+                            [--resume RUN_DIR] [--total-steps N] [--devices N] [--progress]
 
 --config: a name in experiments/configs/ (gpu, cpu, paper), a path to a JSON
 file, or inline JSON; default: gpu.json on a GPU, cpu.json otherwise. A config
 has sections `env` (EnvConfig), `td3` (TD3Config, optionally "preset"), `run`
 (RunConfig) and an optional `description`; unknown keys are a ValueError before
 anything compiles. --resume continues a run exactly from its latest checkpoint,
-with its saved config (--total-steps may extend it).
+with its saved config (--total-steps may extend it). --devices (run.devices,
+default 1) trains on that many devices of the backend (td3.make_train with a
+mesh); td3.data_shards must be a multiple of it, and a run may resume on another
+device count, as the learner's math depends on td3.data_shards only.
 
 Writes RUN_DIR/: config.json (the whole config), td3_config.json (the learner's,
 checked on resume), log.csv (one row per chunk), eval.csv (deterministic policy
@@ -52,11 +55,13 @@ class RunConfig:
     eval_every_chunks: int = 0  # 0 = no evaluation
     eval_envs: int = 16  # fixed starts (eval_seed) of the evaluation, one episode each
     eval_seed: int = 12345
+    devices: int = 1  # the first `devices` devices of the backend share envs and replay data
 
     def __post_init__(self):
         for name, low in (("total_env_steps", 1), ("chunk_iterations", 1),
                           ("checkpoint_every_chunks", 1), ("max_checkpoints", 1),
-                          ("eval_every_chunks", 0), ("eval_envs", 1), ("eval_seed", 0)):
+                          ("eval_every_chunks", 0), ("eval_envs", 1), ("eval_seed", 0),
+                          ("devices", 1)):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"RunConfig.{name} must be an int >= {low}, got {value!r}")
@@ -84,6 +89,10 @@ class TrainConfig:
                              "keep one normaliser (the learner's running one is the default)")
         if not self.env.time_limit:
             raise ValueError("env.time_limit must be true for TD3 (the env owns the time limit)")
+        if self.td3.data_shards % self.run.devices:
+            raise ValueError(
+                f"td3.data_shards ({self.td3.data_shards}) must be a multiple of run.devices "
+                f"({self.run.devices}): envs and replay data are split over the devices")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "TrainConfig":
@@ -227,7 +236,7 @@ def summarise(run_dir: pathlib.Path, wall_clock_s: float, session_rows=None) -> 
 def _format_summary(s: dict) -> str:
     lines = [f"summary: {s['env_steps']} env steps, {s['grad_updates']} gradient updates, "
              f"{s['wall_clock_s']:.0f} s wall clock, {s['env_steps_per_s']:.0f} env steps/s "
-             f"({s['device']})",
+             f"({s['device']} x{s['devices']})",
              f"  episode return     first {s['episode_return_first']:.2f} -> last {s['episode_return_last']:.2f}"
              f"  (length {s['episode_length_first']:.1f} -> {s['episode_length_last']:.1f} of "
              f"{s['horizon_steps']})",
@@ -279,10 +288,12 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
         env, config.td3, run_dir, run.total_env_steps, run.chunk_iterations,
         checkpoint_every_chunks=run.checkpoint_every_chunks, max_checkpoints=run.max_checkpoints,
         eval_fn=eval_fn, eval_every_chunks=max(run.eval_every_chunks, 1), log_fn=log_fn,
-        resume=resume, progress=progress, config_file="td3_config.json")
+        resume=resume, progress=progress, config_file="td3_config.json",
+        mesh=td3_lib.make_mesh(run.devices))
     final_eval = evaluate(final) if config.run.eval_every_chunks else None
     summary = summarise(run_dir, time.perf_counter() - start, session_rows)
     summary["horizon_steps"] = config.env.horizon_steps
+    summary["devices"] = config.run.devices
     if final_eval is not None:  # the final policy (the last eval.csv row may be older)
         summary.update({k: final_eval[k] for k in (
             "eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return")})
@@ -297,6 +308,7 @@ def main(argv=None):
     parser.add_argument("--run-dir", type=pathlib.Path, help="default runs/<config>-<time>")
     parser.add_argument("--resume", type=pathlib.Path, help="continue the run in this directory")
     parser.add_argument("--total-steps", type=int, help="override run.total_env_steps")
+    parser.add_argument("--devices", type=int, help="override run.devices (default 1)")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     args = parser.parse_args(argv)
     # Full float32 matmuls in physics and networks (TF32 hurts RL, mujoco_playground#86).
@@ -317,8 +329,11 @@ def main(argv=None):
         run_dir = args.run_dir or RUNS_DIR / f"{name}-{stamp}"
     if args.total_steps is not None:
         config = dataclasses.replace(config, run=dataclasses.replace(config.run, total_env_steps=args.total_steps))
+    if args.devices is not None:
+        config = dataclasses.replace(config, run=dataclasses.replace(config.run, devices=args.devices))
     print(f"config {name}: {config.description}".rstrip(": "))
-    print(f"device {jax.devices()[0].device_kind}; run dir {run_dir}; {config.td3.num_envs} envs, "
+    print(f"device {jax.devices()[0].device_kind} x{config.run.devices}; run dir {run_dir}; "
+          f"{config.td3.num_envs} envs, "
           f"{config.run.total_env_steps} env steps, K={config.td3.grad_updates_per_step}, "
           f"batch {config.td3.batch_size}, networks {config.td3.actor_hidden}/{config.td3.critic_hidden}")
     sys.stdout.flush()

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from lehpa_mjx import train as train_lib  # the `make train` entry point
 from lehpa_mjx.td3 import replay, train
 
 DEVICES = 4
@@ -199,6 +200,9 @@ def test_mesh_size_must_divide_data_shards(sharded):
     _, report = sharded
     assert "TD3Config.data_shards (2) must be a multiple of the mesh's 4 devices" in \
         report["mesh_error"]
+
+
+def test_data_shards_must_divide_the_sizes_and_devices_the_shards():
     with pytest.raises(ValueError, match=r"TD3Config\.num_envs \(6\).*data_shards \(4\)"):
         _config(num_envs=6)
     with pytest.raises(ValueError, match=r"TD3Config\.batch_size \(30\).*data_shards \(4\)"):
@@ -207,6 +211,10 @@ def test_mesh_size_must_divide_data_shards(sharded):
         _config(buffer_capacity=2046)
     with pytest.raises(ValueError, match=f"{len(jax.devices()) + 1} devices asked for"):
         train.make_mesh(len(jax.devices()) + 1)
+    with pytest.raises(ValueError, match=r"td3\.data_shards \(2\) must be a multiple of run\.dev"):
+        train_lib.TrainConfig.from_dict({"td3": {"data_shards": 2}, "run": {"devices": 4}})
+    with pytest.raises(ValueError, match=r"td3\.data_shards \(1\) must be a multiple of run\.dev"):
+        train_lib.main(["--config", "cpu", "--devices", "3"])  # before anything compiles
 
 
 def test_replay_shards_fill_and_sample_their_own_blocks():
