@@ -3,8 +3,10 @@
   python -m lehpa_mjx.bench physics [--envs 1024 4096 16384 65536] [--substeps 400]
       physics substeps per second of the full coupled model (passive torques),
       vmapped over env counts, and single-thread C MuJoCo on the same MJCF.
-  python -m lehpa_mjx.bench train [--envs ...]
-      env steps/s and gradient updates/s of the whole jitted training iteration.
+  python -m lehpa_mjx.bench train [--envs ...] [--devices 1 2 4 8]
+      env steps/s and gradient updates/s of the whole jitted training iteration;
+      --devices: weak scaling over that many devices of the host, --envs per device
+      (written to bench_train_scaling_<device>.json).
 Times exclude compilation: each measurement runs once to compile, then is timed
 over `--repeats` calls (median), with block_until_ready.
 """
@@ -83,6 +85,8 @@ def main(argv=None):
     parser.add_argument("what", choices=("physics", "train"))
     parser.add_argument("--envs", type=int, nargs="+")
     parser.add_argument("--substeps", type=int, default=400, help="physics: substeps per timed call")
+    parser.add_argument("--devices", type=int, nargs="+",
+                        help="train: device counts (weak scaling; --envs are per device)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", type=pathlib.Path, default=constants.RESULTS_DIR)
     args = parser.parse_args(argv)
@@ -92,12 +96,14 @@ def main(argv=None):
     else:
         from lehpa_mjx import bench_train
 
-        data = bench_train.bench_train(**({"env_counts": tuple(args.envs)} if args.envs else {}))
+        data = bench_train.bench_train(**({"env_counts": tuple(args.envs)} if args.envs else {}),
+                                       **({"devices": tuple(args.devices)} if args.devices else {}))
     data.update(device=device_description(), date=datetime.date.today().isoformat(),
                 jax=jax.__version__, mujoco=mujoco.__version__)
     args.out.mkdir(parents=True, exist_ok=True)
     kind = jax.devices()[0].device_kind.replace(" ", "_")
-    path = args.out / f"bench_{args.what}_{kind}.json"
+    scaling = "_scaling" if args.what == "train" and args.devices else ""
+    path = args.out / f"bench_{args.what}{scaling}_{kind}.json"
     path.write_text(json.dumps(data, indent=2))
     print(f"wrote {path}")
 

@@ -8,6 +8,10 @@ and runs one chunk of `iterations` iterations (the warm-up), then times
 The learner config is that of `train.load_config(config)` (default: gpu.json on
 a GPU, cpu.json otherwise) with num_envs set, warmup_steps = 0 (every timed
 iteration does its K updates) and `config_overrides` applied.
+
+`devices` (e.g. 1 2 4 8) measures weak scaling: on d devices (td3.make_train over
+td3.make_mesh(d), data_shards = d) every device keeps the work of one, so the env
+count, the batch size and the buffer capacity are d times those of one device.
 """
 
 import dataclasses
@@ -25,18 +29,22 @@ DEFAULT_ENV_COUNTS = {"gpu": (1024, 4096, 16384), "cpu": (8, 32)}
 
 
 def bench_train(env_counts: Optional[Sequence[int]] = None, iterations: int = 20, repeats: int = 3,
-                config_overrides: Optional[Mapping] = None, config: Optional[str] = None) -> dict:
-    """env steps/s and gradient updates/s per env count; plain JSON-able data."""
+                config_overrides: Optional[Mapping] = None, config: Optional[str] = None,
+                devices: Sequence[int] = (1,)) -> dict:
+    """env steps/s and gradient updates/s per device count and env count (per device);
+    plain JSON-able data."""
     name, base = train_lib.load_config(config or train_lib.default_config_name())
     env_counts = tuple(env_counts or DEFAULT_ENV_COUNTS["gpu" if name == "gpu" else "cpu"])
-    overrides = dict(config_overrides or {})
+    learner_base = {**base.td3.to_dict(), "warmup_steps": 0, **(config_overrides or {})}
     env = env_lib.ExoEnv(base.env, physics.CoupledModel())
     results = []
-    for n in env_counts:
+    for d, n_per_device in ((int(d), int(n)) for d in devices for n in env_counts):
+        n = d * n_per_device
         cfg = td3.TD3Config.from_dict({
-            **base.td3.to_dict(), "warmup_steps": 0, **overrides, "num_envs": int(n),
-            "buffer_capacity": max(base.td3.buffer_capacity, int(n))})
-        learner = td3.make_train(env, cfg)
+            **learner_base, "num_envs": n, "batch_size": d * learner_base["batch_size"],
+            "buffer_capacity": d * max(learner_base["buffer_capacity"], n_per_device),
+            "data_shards": d})
+        learner = td3.make_train(env, cfg, td3.make_mesh(d))
         start = time.perf_counter()
         ts = learner.init(jax.random.key(0))
         ts, metrics = learner.train_chunk(ts, iterations)
@@ -49,18 +57,21 @@ def bench_train(env_counts: Optional[Sequence[int]] = None, iterations: int = 20
             jax.block_until_ready((ts, metrics))
             times.append(time.perf_counter() - start)
         seconds = statistics.median(times)
-        row = {"num_envs": int(n), "iterations": iterations, "seconds": seconds,
+        row = {"devices": d, "num_envs": n, "envs_per_device": n_per_device,
+               "batch_size": cfg.batch_size, "iterations": iterations, "seconds": seconds,
                "iteration_ms": 1e3 * seconds / iterations,
                "env_steps_per_s": n * iterations / seconds,
                "physics_steps_per_s": n * iterations * env.config.substeps_per_step / seconds,
                "grad_updates_per_s": cfg.grad_updates_per_step * iterations / seconds,
                "first_chunk_s": compile_s}
         results.append(row)
-        print(f"  {n:7d} envs: {row['env_steps_per_s']:10.0f} env steps/s, "
+        print(f"  {d} device(s), {n:7d} envs: {row['env_steps_per_s']:10.0f} env steps/s, "
               f"{row['grad_updates_per_s']:8.1f} grad updates/s, {row['iteration_ms']:.1f} ms/iteration "
               f"(first chunk, with compile: {compile_s:.1f} s)", flush=True)
         del ts, metrics
     return {"config": name, "device_kind": jax.devices()[0].device_kind,
-            "backend": jax.default_backend(),
-            "td3": {k: v for k, v in cfg.to_dict().items() if k != "num_envs"},
+            "backend": jax.default_backend(), "device_count": len(jax.devices()),
+            # batch_size and buffer_capacity per device (the rows have the global batch);
+            # data_shards is the row's device count.
+            "td3": {k: v for k, v in learner_base.items() if k not in ("num_envs", "data_shards")},
             "substeps_per_step": env.config.substeps_per_step, "results": results}
