@@ -18,9 +18,9 @@ venv: $(STAMP)
 test: $(STAMP)
 	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q
 
-# RESUME=<run dir> continues a run exactly where it stopped.
+# RESUME=<run dir> continues a run exactly where it stopped; DEVICES=N trains over N devices.
 train: $(STAMP)
-	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m lehpa_mjx.train $(if $(RESUME),--resume $(RESUME),)
+	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m lehpa_mjx.train $(if $(RESUME),--resume $(RESUME),) $(if $(DEVICES),--devices $(DEVICES),)
 
 clean:
 	rm -rf $(VENV)
