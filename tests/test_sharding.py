@@ -26,9 +26,10 @@ from lehpa_mjx.td3 import replay, train
 DEVICES = 4
 CHUNKS, ITERATIONS = 3, 40  # 120 iterations of 8 envs; updates from iteration 8 on
 # 1 vs 4 devices differ only in the order of floating-point sums (normaliser, loss
-# means, gradients). Measured after 3 chunks: parameters, optimiser states and
-# replay data within rtol 1e-5 plus at most 1.2e-7 absolute, losses within 3.5e-6
-# relative; the bounds below leave about 10x.
+# means, gradients). Measured after 3 chunks (also for 4 devices, then 2 after the
+# checkpoint): parameters, optimiser states and replay data within rtol 1e-5 plus
+# 1.1e-8 absolute (1.2e-7 on test_td3's ChainEnv), losses within 3.5e-6 relative
+# (8e-9 absolute); the bounds below leave 10x or more.
 RTOL, ATOL = 1e-5, 1e-6
 # Leaves split over the devices on their leading axis; all others are replicated.
 SPLIT = (".buffer.data", ".env_state", ".episode_return", ".episode_length")
