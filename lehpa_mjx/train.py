@@ -4,7 +4,7 @@
                             [--resume RUN_DIR] [--total-steps N] [--devices N] [--progress]
 
 --config: a name in experiments/configs/ (gpu, cpu, paper), a path to a JSON
-file, or inline JSON; default: gpu.json on a GPU, cpu.json otherwise. A config
+file, or inline JSON; default: best.json on a GPU, cpu.json otherwise. A config
 has sections `env` (EnvConfig), `td3` (TD3Config, optionally "preset"), `run`
 (RunConfig) and an optional `description`; unknown keys are a ValueError before
 anything compiles. --resume continues a run exactly from its latest checkpoint,
@@ -114,8 +114,12 @@ class TrainConfig:
 
 
 def default_config_name() -> str:
-    """gpu on a GPU backend, cpu otherwise."""
-    return "gpu" if jax.default_backend() in ("gpu", "cuda", "rocm") else "cpu"
+    """best (experiments/results/best) on a GPU backend, cpu otherwise."""
+    return "best" if on_gpu() else "cpu"
+
+
+def on_gpu() -> bool:
+    return jax.default_backend() in ("gpu", "cuda", "rocm")
 
 
 def load_config(name_or_json: str) -> tuple[str, TrainConfig]:
