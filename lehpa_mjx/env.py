@@ -116,14 +116,7 @@ class EnvConfig:
     oracle_lookahead_s: float = 0.04  # oracle_policy: human angle this far ahead (filter lag + hold)
 
     def __post_init__(self):
-        for name, (kind, ok, meaning) in _RULES.items():
-            value = getattr(self, name)
-            if kind is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-                object.__setattr__(self, name, value)
-            typed = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
-            if not typed or not ok(value):
-                raise ValueError(f"EnvConfig.{name} must be {meaning}, got {value!r}")
+        config_util.check_fields(self, _RULES)
         if self.period_min_s > self.period_max_s:
             raise ValueError(
                 f"EnvConfig.period_min_s ({self.period_min_s}) must not exceed "
