@@ -106,20 +106,6 @@ def _seed_slice(tree, k: int):
     return jax.tree.map(lambda x: np.asarray(x[k]), tree)
 
 
-class _Csv:
-    def __init__(self, path: pathlib.Path, columns):
-        self.file = path.open("w", newline="")
-        self.writer = csv.DictWriter(self.file, list(columns), extrasaction="ignore")
-        self.writer.writeheader()
-
-    def write(self, row):
-        self.writer.writerow(row)
-        self.file.flush()
-
-    def close(self):
-        self.file.close()
-
-
 LOG_COLUMNS = ("seed", "wall_clock_s", "env_steps", "grad_updates", "steps_per_s", "episodes",
                "episode_return", "episode_length", "termination_rate", "reward_mean",
                "critic_loss", "actor_loss", "q_mean")
@@ -196,14 +182,15 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
         passive_rms, _ = passive_and_oracle()
         return [evaluation(rms[k], passive_rms, terminated[k]) for k in range(seeds)]
 
-    log = _Csv(out_dir / "log.csv", LOG_COLUMNS)
-    curve = _Csv(out_dir / "curve.csv", CURVE_COLUMNS)
+    log = td3_lib.train.CsvLog(out_dir / "log.csv", LOG_COLUMNS)
+    curve = td3_lib.train.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS)
     selected: list = [None] * seeds  # (Evaluation, env_steps, wall, params on the host)
     first_paper_target: list = [None] * seeds  # (wall, env_steps)
     last_eval_wall = -math.inf
     iterations = config.run.chunk_iterations
     bar = tqdm.tqdm(total=int(time_budget_s), unit="s", disable=not progress, dynamic_ncols=True)
     stopped_by = "budget"  # the time budget or max_env_steps
+    state_nonfinite = False
 
     def record(ts, evals, when):
         env_steps = int(np.asarray(ts.iteration)[0]) * cfg.num_envs
@@ -228,6 +215,7 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
             m = jax.device_get(m)
             seconds = time.perf_counter() - t0
             if np.any(m["nonfinite"]):
+                state_nonfinite = True
                 stopped_by = (f"non-finite parameters or metrics in seed(s) "
                               f"{np.flatnonzero(m['nonfinite']).tolist()} at iteration "
                               f"{int(m['iteration'][0])}")
@@ -254,11 +242,9 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
         bar.close()
         log.close()
     final_wall = wall()
-    usable = stopped_by == "budget" or (
-        not stopped_by.startswith("non-finite")
-        and not any(x.is_deleted() for x in jax.tree.leaves(ts)))
     final = None
-    if usable:  # else the state is non-finite or was donated to a chunk that did not finish
+    # Not a non-finite state, nor one donated to a chunk that Ctrl-C stopped.
+    if not state_nonfinite and not any(x.is_deleted() for x in jax.tree.leaves(ts)):
         final = evaluate_all(ts)
         record(ts, final, wall())
     curve.close()

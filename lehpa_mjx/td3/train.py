@@ -40,7 +40,7 @@ import tqdm
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import constants
+from lehpa_mjx import config_util, constants
 from lehpa_mjx.td3 import losses as td3_losses
 from lehpa_mjx.td3 import networks as td3_networks
 from lehpa_mjx.td3 import replay
@@ -72,19 +72,7 @@ class TD3Config:
     seed: int = 0
 
     def __post_init__(self):
-        for name, (kind, ok, meaning) in _RULES.items():
-            value = getattr(self, name)
-            if kind is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            if kind is tuple and isinstance(value, list):
-                value = tuple(value)
-            object.__setattr__(self, name, value)
-            typed = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
-            if kind is tuple:
-                typed = typed and all(
-                    isinstance(w, int) and not isinstance(w, bool) for w in value)
-            if not typed or not ok(value):
-                raise ValueError(f"TD3Config.{name} must be {meaning}, got {value!r}")
+        config_util.check_fields(self, _RULES)
         if self.num_envs > self.buffer_capacity:
             raise ValueError(
                 f"TD3Config.num_envs ({self.num_envs}) must not exceed "
@@ -471,13 +459,14 @@ LOG_COLUMNS = ("env_steps", "iteration", "grad_updates", "wall_time_s", "steps_p
                "reward_mean", "critic_loss", "actor_loss", "q_mean")
 
 
-class _CsvLog:
-    """CSV log flushed per row; on resume, rows past the restored env step are dropped."""
+class CsvLog:
+    """CSV log flushed per row. With `keep_until_env_steps` (a resume), the rows of an
+    existing file up to that env step are kept and later ones dropped; else a fresh file."""
 
-    def __init__(self, path: pathlib.Path, columns, keep_until_env_steps: int):
+    def __init__(self, path: pathlib.Path, columns, keep_until_env_steps: Optional[int] = None):
         self.path, self.columns = path, list(columns)
         rows = []
-        if path.exists():
+        if path.exists() and keep_until_env_steps is not None:
             with path.open(newline="") as f:
                 rows = [r for r in csv.DictReader(f)
                         if int(float(r["env_steps"])) <= keep_until_env_steps]
@@ -556,7 +545,7 @@ def run_training(
         if step not in manager.all_steps():
             manager.save(step, args=ocp.args.StandardSave(ts))
 
-    log = _CsvLog(run_dir / "log.csv", LOG_COLUMNS, keep_until_env_steps=start_env_steps)
+    log = CsvLog(run_dir / "log.csv", LOG_COLUMNS, keep_until_env_steps=start_env_steps)
     eval_log = None
     bar = tqdm.tqdm(total=total_env_steps, initial=env_steps, unit="step", dynamic_ncols=True,
                     disable=not progress)
@@ -587,7 +576,7 @@ def run_training(
             if eval_fn is not None and chunk % eval_every_chunks == 0:
                 result = {"env_steps": env_steps, **eval_fn(ts)}
                 if eval_log is None:
-                    eval_log = _CsvLog(run_dir / "eval.csv", result, start_env_steps)
+                    eval_log = CsvLog(run_dir / "eval.csv", result, start_env_steps)
                 eval_log.write(result)
             if chunk % checkpoint_every_chunks == 0:
                 save(ts)
