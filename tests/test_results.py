@@ -13,7 +13,6 @@ BEST = constants.RESULTS_DIR / "best"
 REPRODUCE_TOLERANCE = 0.01  # |lambda* here - lambda* recorded|, issue 6
 
 
-@pytest.mark.skipif(not (BEST / "policy.json").exists(), reason="no committed best policy")
 def test_committed_best_policy_reproduces_its_recorded_lambda():
     recorded = json.loads((BEST / "report.json").read_text())
     policy_fn, _, env_dict = eval_cli.load_policy(str(BEST))
