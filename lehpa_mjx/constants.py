@@ -30,20 +30,26 @@ POLICY_DT_S = 0.040  # 25 Hz policy
 SUBSTEPS_PER_POLICY_STEP = 80  # POLICY_DT_S / PHYSICS_DT_S
 EPISODE_HORIZON_S = 5.0
 
-# --- gait and walking speed (paper section III.B) --------------------------
-PERIOD_MIN_S = 0.696  # 5.6 km/h
-PERIOD_MAX_S = 1.392  # 2.8 km/h
-SPEED_AT_PERIOD_MAX_KMH = 2.8
+# --- gait and walking speed (SPEC section 2) ----------------------------------
+# Walking speed = stride length / period: the reference stride is stretched in
+# time, its length fixed. Subject01's stride, 1.45 m on the treadmill (the belt
+# speed under the stance foot x the 1.234 s stride), over the stature of the
+# calibrated model of that subject (1.886 m, `python -m lehpa_mjx.calibrate`);
+# each wearer's stride is this times stature (model.Wearer.stride_length_m).
+STRIDE_LENGTH_PER_STATURE = 0.7675
+DEFAULT_STRIDE_LENGTH_M = STRIDE_LENGTH_PER_STATURE * DEFAULT_STATURE_M  # 1.288 m
+# (The paper's period range [0.696, 1.392] s and its label 2.8 km/h x 1.392 s / T
+# belong to its own subject, stride about 1.08 m.)
 
 
-def speed_kmh_from_period(period_s):
-    """Speed label of a gait cycle stretched to `period_s`: 2.8 km/h x 1.392 s / T."""
-    return SPEED_AT_PERIOD_MAX_KMH * PERIOD_MAX_S / period_s
+def speed_kmh_from_period(period_s, stride_length_m=DEFAULT_STRIDE_LENGTH_M):
+    """Walking speed of a gait cycle stretched to `period_s`: stride length / T, km/h."""
+    return 3.6 * stride_length_m / period_s
 
 
-def period_from_speed_kmh(speed_kmh):
-    """Inverse of `speed_kmh_from_period`."""
-    return SPEED_AT_PERIOD_MAX_KMH * PERIOD_MAX_S / speed_kmh
+def period_from_speed_kmh(speed_kmh, stride_length_m=DEFAULT_STRIDE_LENGTH_M):
+    """Inverse of `speed_kmh_from_period`, s."""
+    return 3.6 * stride_length_m / speed_kmh
 
 
 # --- early termination (paper section III.C) -------------------------------
@@ -65,8 +71,23 @@ FOOT_DAMPING_NS_PER_M = 5e2
 # --- ground (paper section III.A.4) ----------------------------------------
 GROUND_STIFFNESS_N_PER_M = 2e4  # per contact point
 GROUND_DAMPING_NS_PER_M = 4e2  # per contact point
+# Hunt-Crossley normal law (SPEC §4: no force step at touchdown): the damping
+# grows with penetration d, lambda d, and equals the paper's 4e2 N s/m at 1 cm,
+# about a loaded point's penetration in single stance.
+GROUND_HC_REFERENCE_PENETRATION_M = 0.01
+GROUND_HC_DAMPING_NS_PER_M2 = GROUND_DAMPING_NS_PER_M / GROUND_HC_REFERENCE_PENETRATION_M
+GROUND_EXPONENT = 1.0
 FRICTION_STATIC = 0.9
 FRICTION_DYNAMIC = 0.7
+
+# --- exoskeleton knee stop (not in the paper) --------------------------------
+# A one-sided stop just past the wearer's reference range: subject01's knee
+# reaches 5.2 deg of hyperextension (OpenSim knee_angle +5.2), so a stop at 0
+# would load the shank cuff in every stance. Torque k e + lambda e e', e the
+# angle past the stop, continuous at contact.
+EXO_KNEE_STOP_RAD = math.radians(-6.0)
+EXO_KNEE_STOP_STIFFNESS_NM_PER_RAD = 1000.0
+EXO_KNEE_STOP_DAMPING_NMS_PER_RAD2 = 150.0
 
 # --- action (paper section II.A) -------------------------------------------
 ACTION_SCALE_RAD = math.pi / 10  # largest angle increment per policy step
@@ -94,6 +115,9 @@ DELTA_FRACTION_OF_PASSIVE_MAX = 0.9
 
 # --- evaluation (paper section IV, Eq. (6)-(10)) ----------------------------
 EVAL_SPEEDS_KMH = (2.8, 3.5, 4.2, 4.9, 5.6)
+# Training covers the sweep's periods (default wearer), 5 % wider on each side.
+PERIOD_MIN_S = 0.95 * 3.6 * DEFAULT_STRIDE_LENGTH_M / max(EVAL_SPEEDS_KMH)  # 0.78 s
+PERIOD_MAX_S = 1.05 * 3.6 * DEFAULT_STRIDE_LENGTH_M / min(EVAL_SPEEDS_KMH)  # 1.73 s
 EVAL_SPEED_WEIGHTS = (0.15, 0.25, 0.3, 0.2, 0.1)  # mu, Eq. (8)
 EVAL_CYCLES = 5
 PAPER_GLOBAL_RATIO = 0.65

@@ -28,8 +28,9 @@ So a MuJoCo hinge whose qpos equals these angles has axis +y (trunk, knees)
 or -y (hips, ankles).
 
 The recorded stride lasts about 1.234 s. Other walking speeds stretch it in
-time: period T in [constants.PERIOD_MIN_S, constants.PERIOD_MAX_S], speed label
-constants.speed_kmh_from_period(T), phase = phase0 + t / T.
+time, the stride length fixed: speed = stride length / T
+(constants.speed_kmh_from_period, the wearer's stride model.Wearer.stride_length_m),
+phase = phase0 + t / T.
 
 Run `python -m lehpa_mjx.gait --out DIR` for DIR/reference_gait.png.
 """
@@ -328,7 +329,8 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
         f"Reference gait: OpenSim subject01 walk, one right stride {t0:.3f}-{t1:.3f} s ({t1 - t0:.3f} s)\n"
         f"LTO / LHS / RTO: left toe-off, left heel strike, right toe-off (vertical GRF crossing "
         f"{CONTACT_THRESHOLD_N:.0f} N). In simulation the cycle is stretched to T = {fast:.3f}-{slow:.3f} s "
-        f"({constants.speed_kmh_from_period(fast):.1f}-{constants.speed_kmh_from_period(slow):.1f} km/h)",
+        f"({constants.speed_kmh_from_period(fast):.1f}-{constants.speed_kmh_from_period(slow):.1f} km/h "
+        f"with the default wearer's {constants.DEFAULT_STRIDE_LENGTH_M:.2f} m stride)",
         fontsize=9.5,
     )
     fig.tight_layout(rect=(0, 0.04, 1, 0.96))

@@ -38,13 +38,12 @@ from lehpa_mjx import constants
 
 ANTHROPOMETRY_CSV = constants.MODELS_DIR / "anthropometry" / "deleva1996_male.csv"
 
-# Segment lengths and heights as fractions of stature H (Drillis & Contini, as
-# tabulated by Winter, Biomechanics and Motor Control of Human Movement).
+# Segment lengths and heights as fractions of stature H. Thigh and shank: Drillis
+# & Contini, as tabulated by Winter (Biomechanics and Motor Control of Human
+# Movement); the foot: calibrated to subject01's walk (`FOOT_CALIBRATION`).
 STATURE_FRACTIONS = {
     "thigh": 0.245,
     "shank": 0.246,
-    "foot_length": 0.152,
-    "ankle_height": 0.039,
     "hip_height": 0.530,
     "shoulder_height": 0.818,
     "foot_width": 0.055,
@@ -52,13 +51,37 @@ STATURE_FRACTIONS = {
     "forearm": 0.146,
     "hand": 0.108,
 }
-HEEL_BEHIND_ANKLE_FRACTION = 0.15  # of foot length, heel behind the ankle (chosen for least stance slide)
-# The toe attachment and the exo's rigid sole plate end at the metatarsal heads
-# (the ball of the foot), 0.72 of the foot length from the heel: the toes stay
-# free to bend. A plate to the toe tip scuffs the floor in late swing.
+
+
+@dataclasses.dataclass(frozen=True)
+class FootCalibration:
+    """Foot and sole geometry as fractions of stature, fitted to the reference gait
+    (`python -m lehpa_mjx.calibrate`): with subject01's joint angles and measured
+    pelvis trajectory, the stance foot's lowest sole point stays on the floor and
+    both feet's do in double support. The fit's subject stature is its thigh length
+    / 0.245; every wearer is scaled from it by stature."""
+
+    ankle_height: float = 0.02683  # human ankle centre above the human sole
+    heel_behind_ankle: float = 0.03692  # heel end of the sole
+    toe_ahead_of_ankle: float = 0.11581  # toe end of the sole (the exo plate runs heel to toe)
+    heel_rocker_start: float = -0.03652  # the sole rises behind this point (x, ankle at 0) ...
+    heel_rocker_rise: float = 0.00027  # ... parabolically, by this much at the heel end
+    toe_rocker_start: float = -0.00712  # the sole rises ahead of this point ...
+    toe_rocker_rise: float = 0.01092  # ... by this much at the toe end (a shoe's toe spring)
+    sole_pitch_rad: float = 0.01466  # the sole is turned toes-up by this about the ankle (not scaled)
+
+    @property
+    def foot_length(self) -> float:
+        return self.heel_behind_ankle + self.toe_ahead_of_ankle
+
+
+FOOT_CALIBRATION = FootCalibration()
+# The toe HEI attachment at the metatarsal heads (the ball of the foot), 0.72 of
+# the foot length from the heel.
 BALL_FRACTION = 0.72
 HUMAN_HIP_HALF_WIDTH_FRACTION = 0.05  # of stature, lateral offset of each hip (visual)
 NATIVE_CONTACT_RADIUS_M = 0.005  # sphere at each contact point, bottom on the sole
+NATIVE_CONTACT_SOLREF = (0.01, 1.0)  # MuJoCo soft contact: 10 ms time constant, critically damped
 
 _HINGE_AXIS = {  # see the module docstring
     "pitch": (0.0, 1.0, 0.0),
@@ -82,7 +105,15 @@ class Wearer:
             raise ValueError(f"body_mass_kg={self.body_mass_kg} outside [30, 150] kg")
 
     def length(self, name: str) -> float:
-        return STATURE_FRACTIONS[name] * self.stature_m
+        """A segment length (STATURE_FRACTIONS) or foot dimension (FootCalibration), m."""
+        if name in STATURE_FRACTIONS:
+            return STATURE_FRACTIONS[name] * self.stature_m
+        return getattr(FOOT_CALIBRATION, name) * self.stature_m
+
+    @property
+    def stride_length_m(self) -> float:
+        """Stride of the reference gait on this wearer: subject01's, scaled by stature."""
+        return constants.STRIDE_LENGTH_PER_STATURE * self.stature_m
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,12 +138,12 @@ class ExoDesign:
     back_cuff_m: tuple = (-0.12, 0.25)  # back interface on the wearer's back
     thigh_cuff_fraction: float = 0.5  # of thigh length below the hip
     shank_cuff_fraction: float = 0.5  # of shank length below the knee
-    contact_points_per_row: int = 5  # heel to ball; two rows (left and right edge)
-    # A rocker sole: the contact points rise parabolically from the plate's middle
-    # to this height at the heel and the ball, so that the foot rolls instead of
-    # skidding at heel strike and push-off (flat: 1.0-1.5 cm slide per step;
-    # this: 0.5-0.9 cm, 4 cycles at 2.8/4.2/5.6 km/h).
-    sole_rocker_m: float = 0.01
+    # Contact points along the sole, heel to toe, denser at the rocker ends; SPEC §4's
+    # two rows (left and right edge of the sole) stand at the same x and z in this
+    # planar model, so each site carries both rows' points (physics scales its
+    # force by `contact_rows`). The sole's shape is FOOT_CALIBRATION's.
+    contact_points_per_foot: int = 10
+    contact_rows: int = 2
     hip_torque_limit_nm: float = 150.0
     knee_torque_limit_nm: float = 150.0
     lateral_offset_m: float = 0.06  # exo legs outside the wearer's legs (visual only)
@@ -178,13 +209,36 @@ def human_segments(wearer: Wearer) -> dict:
     ankle_h = wearer.length("ankle_height")
     foot = table["Foot"]
     foot_mass = foot["mass"] * m
-    foot_com = np.array([(foot["com"] - HEEL_BEHIND_ANKLE_FRACTION) * foot_len, -0.5 * ankle_h])
+    foot_com = np.array([foot["com"] * foot_len - wearer.length("heel_behind_ankle"), -0.5 * ankle_h])
     return {
         "trunk": trunk,
         "thigh": limb("Thigh", wearer.length("thigh")),
         "shank": limb("Shank", wearer.length("shank")),
         "foot": (foot_mass, foot_com, foot_mass * (foot["rg"] * foot_len) ** 2),
     }
+
+
+def sole_profile(wearer: Wearer, exo: "ExoDesign", x) -> np.ndarray:
+    """Height of the exo sole's underside at x (foot frame before the sole pitch, m):
+    flat at the plate's underside, rising parabolically at the heel and toe ends."""
+    c, h = FOOT_CALIBRATION, wearer.stature_m
+    heel, toe = -c.heel_behind_ankle * h, c.toe_ahead_of_ankle * h
+    heel_start, toe_start = c.heel_rocker_start * h, c.toe_rocker_start * h
+    rise = (c.heel_rocker_rise * h * np.clip((heel_start - x) / (heel_start - heel), 0, None) ** 2
+            + c.toe_rocker_rise * h * np.clip((x - toe_start) / (toe - toe_start), 0, None) ** 2)
+    return -wearer.length("ankle_height") - exo.sole_thickness_m + rise
+
+
+def sole_points(wearer: Wearer, exo: "ExoDesign", n: int = None) -> np.ndarray:
+    """The exo foot's contact points in its body frame, (n, 2) x, z, heel to toe:
+    cosine-spaced (denser at the rocker ends), on `sole_profile`, turned by the sole pitch."""
+    n = n or exo.contact_points_per_foot
+    heel, toe = -wearer.length("heel_behind_ankle"), wearer.length("toe_ahead_of_ankle")
+    x = heel + (toe - heel) * 0.5 * (1 - np.cos(np.pi * np.arange(n) / (n - 1)))
+    z = sole_profile(wearer, exo, x)
+    # Toes-up by the sole pitch: a rotation of -pitch about +y (+ turns +z towards +x).
+    c, s = np.cos(-FOOT_CALIBRATION.sole_pitch_rad), np.sin(-FOOT_CALIBRATION.sole_pitch_rad)
+    return np.stack([c * x + s * z, -s * x + c * z], axis=1)
 
 
 def _xz(x, z, y=0.0):
@@ -215,15 +269,15 @@ def _hinge(body, prefix, kind, side):
 
 
 def standing_hip_height(wearer: Wearer, exo: ExoDesign) -> float:
-    """Hip-centre height when the exo soles touch the floor with all joints at zero."""
-    return wearer.length("hip_height") + exo.sole_thickness_m
+    """Hip-centre height when the exo sole's lowest point touches the floor with all joints at zero."""
+    return wearer.length("thigh") + wearer.length("shank") - sole_points(wearer, exo)[:, 1].min()
 
 
 def _add_human(parent, wearer: Wearer, exo: ExoDesign):
     seg = human_segments(wearer)
     thigh, shank = wearer.length("thigh"), wearer.length("shank")
     foot_len, ankle_h = wearer.length("foot_length"), wearer.length("ankle_height")
-    heel_x = -HEEL_BEHIND_ANKLE_FRACTION * foot_len
+    heel_x = -wearer.length("heel_behind_ankle")
     skin = [0.85, 0.65, 0.55, 0.6]
     trunk = parent.add_body(name="human_trunk", pos=_xz(0, standing_hip_height(wearer, exo)))
     _add_root(trunk, "human")
@@ -260,7 +314,7 @@ def _add_exo(parent, wearer: Wearer, exo: ExoDesign):
     thigh, shank = wearer.length("thigh"), wearer.length("shank")
     foot_len, ankle_h = wearer.length("foot_length"), wearer.length("ankle_height")
     foot_w = wearer.length("foot_width")
-    heel_x = -HEEL_BEHIND_ANKLE_FRACTION * foot_len
+    heel_x = -wearer.length("heel_behind_ankle")
     sole_z = -ankle_h - exo.sole_thickness_m
     metal = [0.3, 0.35, 0.45, 1.0]
     trunk = parent.add_body(name="exo_trunk", pos=_xz(0, standing_hip_height(wearer, exo)))
@@ -290,31 +344,30 @@ def _add_exo(parent, wearer: Wearer, exo: ExoDesign):
         sh = link(th, "shank", "knee", _xz(0, -thigh), shank, exo.shank_mass_kg, exo.shank_cuff_fraction)
         ft = sh.add_body(name=f"exo_foot_{side}", pos=_xz(0, -shank))
         _hinge(ft, "exo", "ankle", side)
-        plate_len = BALL_FRACTION * foot_len
-        foot_inertia = exo.foot_mass_kg * plate_len ** 2 / 12
-        _set_inertial(ft, exo.foot_mass_kg, (heel_x + 0.5 * plate_len, sole_z + 0.5 * exo.sole_thickness_m), foot_inertia)
+        foot_inertia = exo.foot_mass_kg * foot_len ** 2 / 12
+        _set_inertial(ft, exo.foot_mass_kg, (heel_x + 0.5 * foot_len, sole_z + 0.5 * exo.sole_thickness_m), foot_inertia)
         # The plate sits under the wearer's foot, centred on the exo leg's plane.
         _add_visual(ft, metal, type=mujoco.mjtGeom.mjGEOM_BOX,
-                    size=[plate_len / 2, foot_w / 2 + exo.lateral_offset_m / 2, exo.sole_thickness_m / 2],
-                    pos=_xz(heel_x + plate_len / 2, sole_z + exo.sole_thickness_m / 2, -sign * exo.lateral_offset_m / 2))
+                    size=[foot_len / 2, foot_w / 2 + exo.lateral_offset_m / 2, exo.sole_thickness_m / 2],
+                    pos=_xz(heel_x + foot_len / 2, sole_z + exo.sole_thickness_m / 2, -sign * exo.lateral_offset_m / 2))
         ft.add_site(name=f"exo_heel_{side}", pos=_xz(heel_x, -ankle_h, -sign * exo.lateral_offset_m), size=[0.012, 0, 0],
                     rgba=[1, 0.2, 0.2, 1])
-        ft.add_site(name=f"exo_toe_{side}", pos=_xz(heel_x + plate_len, -ankle_h, -sign * exo.lateral_offset_m),
+        ft.add_site(name=f"exo_toe_{side}", pos=_xz(heel_x + BALL_FRACTION * foot_len, -ankle_h,
+                                                     -sign * exo.lateral_offset_m),
                     size=[0.012, 0, 0], rgba=[1, 0.2, 0.2, 1])
-        n = exo.contact_points_per_row
-        for row, row_y in enumerate((-foot_w / 2, foot_w / 2)):
-            for k, x in enumerate(np.linspace(heel_x, heel_x + plate_len, n)):
-                name = f"exo_contact_{side}_{row * n + k}"
-                rise = exo.sole_rocker_m * ((x - heel_x - plate_len / 2) / (plate_len / 2)) ** 2
-                pos = _xz(x, sole_z + rise, -sign * exo.lateral_offset_m + row_y)
-                ft.add_site(name=name, pos=pos, size=[0.006, 0, 0], rgba=[0.1, 0.8, 0.1, 1])
-                # Collides only when MuJoCo's native contact is selected (the
-                # default penalty path disables the constraint solver).
-                ft.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[NATIVE_CONTACT_RADIUS_M, 0, 0],
-                            pos=[pos[0], pos[1], pos[2] + NATIVE_CONTACT_RADIUS_M],
-                            contype=1, conaffinity=0, condim=3, mass=0, group=3,
-                            friction=[constants.FRICTION_STATIC, 0.005, 0.0001],
-                            solref=[-constants.GROUND_STIFFNESS_N_PER_M, -constants.GROUND_DAMPING_NS_PER_M])
+        for k, (x, z) in enumerate(sole_points(wearer, exo)):
+            name = f"exo_contact_{side}_{k}"
+            pos = _xz(x, z, -sign * exo.lateral_offset_m)
+            ft.add_site(name=name, pos=pos, size=[0.006, 0, 0], rgba=[0.1, 0.8, 0.1, 1])
+            # Collides only when MuJoCo's native contact is selected (the default
+            # penalty path disables the constraint solver). MuJoCo's soft contact
+            # is acceleration-level: solref is (time constant, damping ratio), not
+            # the penalty law's N/m per point (see physics.PhysicsConfig).
+            ft.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[NATIVE_CONTACT_RADIUS_M, 0, 0],
+                        pos=[pos[0], pos[1], pos[2] + NATIVE_CONTACT_RADIUS_M],
+                        contype=1, conaffinity=0, condim=3, mass=0, group=3,
+                        friction=[constants.FRICTION_STATIC, 0.005, 0.0001],
+                        solref=list(NATIVE_CONTACT_SOLREF))
     return trunk
 
 

@@ -26,9 +26,14 @@ POINT_LOADED_N = 1.0  # a contact point is loaded above this
 STANCE_LOAD_FRACTION = 0.1
 
 
+def period_s(model: physics.CoupledModel, speed_kmh: float) -> float:
+    """The gait period that walks the model's wearer at `speed_kmh` (stride / speed)."""
+    return constants.period_from_speed_kmh(speed_kmh, model.wearer.stride_length_m)
+
+
 def passive_rollout(model: physics.CoupledModel, speeds_kmh, n_substeps: int, record_every: int = 1):
     """Passive rollouts from phase 0 at each speed, batched; infos every `record_every` substeps."""
-    periods = jnp.asarray([constants.period_from_speed_kmh(v) for v in speeds_kmh], jnp.float32)
+    periods = jnp.asarray([period_s(model, v) for v in speeds_kmh], jnp.float32)
     states = jax.vmap(model.reset)(jnp.zeros_like(periods), periods)
 
     def chunk(state, _):
@@ -89,7 +94,7 @@ def summarise(model, speeds_kmh, infos, exo_pitch, samples_per_cycle, cycles):
         steady = [s for foot in slides for s in foot[1:]]
         out["per_speed"].append({
             "speed_kmh": v,
-            "period_s": constants.period_from_speed_kmh(v),
+            "period_s": period_s(model, v),
             "terminated": bool(terminated[i, : n * cycles].any()),
             "max": dict(zip(constants.HEI_COMPONENTS, np.abs(measured).max(axis=0).tolist())),
             "rms": dict(zip(constants.HEI_COMPONENTS, np.sqrt(np.mean(measured ** 2, axis=0)).tolist())),
@@ -134,12 +139,12 @@ def run(out_dir, speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = 10, record_
     model = model or physics.CoupledModel()
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    longest = max(constants.period_from_speed_kmh(v) for v in speeds_kmh)
+    longest = max(period_s(model, v) for v in speeds_kmh)
     n_substeps = int(np.ceil(cycles * longest / model.dt / record_every)) * record_every
     start = time.time()
     final, infos = passive_rollout(model, speeds_kmh, n_substeps, record_every)
     elapsed = time.time() - start
-    samples_per_cycle = [int(round(constants.period_from_speed_kmh(v) / model.dt / record_every))
+    samples_per_cycle = [int(round(period_s(model, v) / model.dt / record_every))
                          for v in speeds_kmh]
     summary = summarise(model, speeds_kmh, infos, infos.exo_pitch_rad, samples_per_cycle, cycles)
     summary["wall_clock_s"] = elapsed

@@ -11,13 +11,16 @@ One substep (dt = 0.5 ms), pure and jittable, vmapped over environments:
   * HEI forces are explicit spring-dampers between site pairs (paper Table 2),
     equal and opposite; the 11 reported components are forces on the exo, in
     the exo segment frames;
-  * ground contact is the penalty law of SPEC §4 at the exo contact points,
-    normal spring-damper that never pulls, and stick-slip friction: a
-    tangential spring-damper to a stick anchor, capped at mu_s N; beyond that
-    the point slips with mu_k N and the anchor follows. (A velocity-regularised
-    Coulomb law would creep centimetres per step, or be unstable at 2 kHz.)
-    MuJoCo's own soft contact is selectable: `PhysicsConfig(contact="mujoco")`.
-Integration: semi-implicit Euler, as MuJoCo's Euler integrator.
+  * ground contact is the penalty law of SPEC §4 at the exo contact points: a
+    Hunt-Crossley normal force k d + lambda d d' (continuous at touchdown, never
+    pulling) and stick-slip friction (a tangential spring-damper to a stick
+    anchor, capped at mu_s N; beyond that the point slips with mu_k N and the
+    anchor follows). MuJoCo's own soft contact: `PhysicsConfig(contact="mujoco")`.
+  * a one-sided stop at each exo knee, just past the wearer's reference range.
+Integration: semi-implicit Euler with the velocity terms of every damper (HEI,
+ground, knee stop) taken implicitly, (M + dt D) dv = dt f (D = sum J' C J), so
+that no damper can go unstable at 2 kHz; the reported forces are the ones that
+acted (f - C J dv), equal and opposite between the pair.
 
 Public entry points: `CoupledModel` (built once), `reset`, `substep`,
 `hei_components`, `hei_and_back_gap`, `exo_joint_state`, `simulate`.
@@ -25,7 +28,7 @@ Public entry points: `CoupledModel` (built once), `reset`, `substep`,
 
 import dataclasses
 import functools
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import flax.struct
 import jax
@@ -43,19 +46,25 @@ CONTACT_MODES = ("penalty", "mujoco")
 class PhysicsConfig:
     """Choices of the simulation core; the paper's coefficients are in constants."""
 
-    contact: str = "penalty"  # "penalty" (SPEC §4, default) or "mujoco" (native soft contact)
+    # "penalty" (SPEC §4, default) or "mujoco": MuJoCo's soft contact with its
+    # constraint solver, solref model.NATIVE_CONTACT_SOLREF (an acceleration-level
+    # law, not the penalty law's N/m) and MuJoCo's pyramidal friction.
+    contact: str = "penalty"
     # Stick anchor of the friction law (see module docstring), per contact point:
     # stiff enough that the elastic give of a loaded foot stays a few mm (with the
     # normal law's 2e4 N/m it reached 1 cm at push-off), soft enough for 2 kHz.
     friction_stiffness_n_per_m: float = 1e5
     friction_damping_ns_per_m: float = constants.GROUND_DAMPING_NS_PER_M
     gait_harmonics: int = gait.DEFAULT_HARMONICS
+    dt_s: float = constants.PHYSICS_DT_S  # physics time step (validation halves it)
 
     def __post_init__(self):
         if self.contact not in CONTACT_MODES:
             raise ValueError(f"contact={self.contact!r}; choose one of {CONTACT_MODES}")
         if self.friction_stiffness_n_per_m <= 0 or self.friction_damping_ns_per_m < 0:
             raise ValueError("friction stiffness must be > 0 and damping >= 0")
+        if not 0 < self.dt_s <= 0.002:
+            raise ValueError(f"PhysicsConfig.dt_s={self.dt_s}: choose a step in (0, 2 ms]")
 
 
 @flax.struct.dataclass
@@ -67,7 +76,8 @@ class PhysicsState:
     human_root_pos: jax.Array  # (2,) world x, z of the hip centre, m
     human_root_vel: jax.Array  # (2,) m/s
     friction_anchor_x: jax.Array  # (n_contact,) stick anchors, world x, m
-    time_s: jax.Array  # () time since reset
+    substep: jax.Array  # () int32, substeps since reset (time is counted, never summed)
+    time_s: jax.Array  # () time since reset, substep * dt
     period_s: jax.Array  # () gait cycle period
     phase0: jax.Array  # () gait phase at time 0, cycles (0 = right heel strike)
 
@@ -84,6 +94,31 @@ class SubstepInfo:
     back_vertical_gap_m: jax.Array  # () exo back site z - human back site z
     exo_pitch_rad: jax.Array  # ()
     force_on_human_n: jax.Array  # (2,) sum of the HEI forces on the human, x and z
+
+
+class GroundForces(NamedTuple):
+    """Per contact point (n_contact,): forces on the exo and their velocity derivatives."""
+
+    normal: jax.Array  # N, >= 0
+    friction: jax.Array  # N, world x
+    anchor_x: jax.Array  # stick anchors after this substep, m
+    normal_damping: jax.Array  # -d(normal)/d(vz), N s/m
+    friction_damping: jax.Array  # -d(friction)/d(vx), N s/m
+
+
+class Interaction(NamedTuple):
+    """Forces on the exo at the start of a substep and what the implicit step needs."""
+
+    qfrc: jax.Array  # (nv,) generalized force of every point and joint force
+    damping: jax.Array  # (nv, nv) D = sum_p J_p' C_p J_p + joint dampers
+    point_force: jax.Array  # (n_points, 2) world x, z: HEI sites, then contact points
+    point_damping: jax.Array  # (n_points, 2) C_p, N s/m
+    point_jac: jax.Array  # (n_points, nv, 2) world x, z
+    joint_force: jax.Array  # (nv,) back torsion on the pitch, knee stops
+    joint_damping: jax.Array  # (nv,)
+    anchor_x: jax.Array  # (n_contact,) friction anchors after this substep
+    human_sites: jax.Array  # (9, 2) world x, z of the human HEI sites
+    human_q: tuple  # reference angles, rates and accelerations (7,) each
 
 
 def _rot_y(angle):
@@ -159,6 +194,7 @@ class CoupledModel:
         self.wearer, self.exo_design, self.config = wearer, exo, config
         self.mj_human = model_lib.human_spec(wearer, exo).compile()
         self.mj_exo = model_lib.exo_spec(wearer, exo).compile()
+        self.mj_exo.opt.timestep = config.dt_s
         if config.contact == "penalty":
             # The explicit penalty law replaces MuJoCo's constraint solver.
             self.mj_exo.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
@@ -175,10 +211,12 @@ class CoupledModel:
         site = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)
         body = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
         self.hei_site_ids = np.array([site(f"exo_{s}") for s in constants.HEI_SITES])
-        n_contact = 2 * 2 * exo.contact_points_per_row
+        n_contact = 2 * exo.contact_points_per_foot
         self.contact_site_ids = np.array(
             [site(f"exo_contact_{side}_{k}") for side in constants.SIDES for k in range(n_contact // 2)])
         self.n_contact = n_contact
+        self.knee_dofs = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"exo_knee_{side}")]
+                                   for side in constants.SIDES])
         self.point_site_ids = np.concatenate([self.hei_site_ids, self.contact_site_ids])
         # Bodies whose axes give the HEI components: trunk, thigh_r, shank_r, thigh_l, shank_l.
         self.frame_body_ids = np.array([body(n) for n in (
@@ -202,15 +240,9 @@ class CoupledModel:
         }
         self.hei_stiffness = np.array([coeff[k][0] for k in kinds])
         self.hei_damping = np.array([coeff[k][1] for k in kinds])
+        self.n_hei = len(self.hei_site_ids)
 
     # --- pieces of a substep ---------------------------------------------------
-    def human_signals(self, state: PhysicsState):
-        """Reference angles, and the human sites' world positions and velocities."""
-        q, qd, qdd = gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)
-        (sites, pitch), (site_vel, pitch_rate) = jax.jvp(
-            self.human.sites, (state.human_root_pos, q), (state.human_root_vel, qd))
-        return q, qd, qdd, sites, site_vel, pitch, pitch_rate
-
     def exo_kinematics(self, qpos, qvel):
         """MJX position and velocity stage: data with M, bias forces, and point Jacobians."""
         d = self.mjx_data0.replace(qpos=qpos, qvel=qvel)
@@ -228,16 +260,19 @@ class CoupledModel:
         jacp = jacp * self.point_dof_mask[:, :, None]  # (n_points, nv, 3)
         return d, points, jacp
 
-    def exo_acceleration(self, d, qfrc):
-        """qacc = M^-1 (qfrc - bias), M and bias from MuJoCo."""
-        mass_matrix = mjx.full_m(self.mjx_exo, d)
+    def exo_acceleration(self, d, qfrc, damping):
+        """qacc with the dampers implicit: (M + dt D) qacc = qfrc - bias, M and bias from MuJoCo."""
+        mass_matrix = mjx.full_m(self.mjx_exo, d) + self.dt * damping
         return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(mass_matrix), qfrc - d.qfrc_bias)
 
-    def exo_integrate(self, d, qpos, qvel, qfrc):
-        """Semi-implicit Euler step of the exo (as MuJoCo's Euler integrator without
-        dof damping), `d` holding M and the bias forces at (qpos, qvel)."""
-        qvel = qvel + self.dt * self.exo_acceleration(d, qfrc)
-        return qpos + self.dt * qvel, qvel
+    def exo_integrate(self, d, qpos, qvel, qfrc, damping=None):
+        """Semi-implicit Euler step of the exo (MuJoCo's Euler integrator; `damping`
+        (nv, nv), default none, is taken implicitly), `d` holding M and the bias
+        forces at (qpos, qvel). Returns (qpos, qvel, qacc)."""
+        damping = jnp.zeros((self.mj_exo.nv,) * 2) if damping is None else damping
+        qacc = self.exo_acceleration(d, qfrc, damping)
+        qvel = qvel + self.dt * qacc
+        return qpos + self.dt * qvel, qvel, qacc
 
     def actuator_qfrc(self, torque):
         """Joint-space force of the 4 motors (constants.ACTION_JOINTS), clipped to their limits."""
@@ -245,89 +280,130 @@ class CoupledModel:
         return jnp.zeros(self.mj_exo.nv).at[self.actuator_dof].add(torque)
 
     def ground_forces(self, pos, vel, anchor_x):
-        """Penalty normal force and stick-slip friction at the contact points, SPEC §4."""
-        penetration = -pos[:, 1]
+        """Contact forces at the points (SPEC §4) and their damping coefficients.
+
+        Returns GroundForces: Hunt-Crossley normal, stick-slip friction, the new
+        anchors, and d(force)/d(velocity) (>= 0) of each point's normal and friction.
+        """
+        rows = self.exo_design.contact_rows  # coincident points per site (see ExoDesign)
+        penetration = jnp.maximum(-pos[:, 1], 0.0)
         in_contact = penetration > 0
-        normal = constants.GROUND_STIFFNESS_N_PER_M * penetration - constants.GROUND_DAMPING_NS_PER_M * vel[:, 1]
-        normal = jnp.where(in_contact, jnp.maximum(normal, 0.0), 0.0)  # never pulls
+        normal_damping = rows * constants.GROUND_HC_DAMPING_NS_PER_M2 * penetration  # N s/m, 0 at touchdown
+        ref = constants.GROUND_HC_REFERENCE_PENETRATION_M
+        elastic = rows * constants.GROUND_STIFFNESS_N_PER_M * ref * (penetration / ref) ** constants.GROUND_EXPONENT
+        normal = elastic - normal_damping * vel[:, 1]
+        pushing = in_contact & (normal > 0)
+        normal = jnp.where(pushing, normal, 0.0)  # never pulls
         cfg = self.config
         anchor_x = jnp.where(in_contact, anchor_x, pos[:, 0])
-        stick = -cfg.friction_stiffness_n_per_m * (pos[:, 0] - anchor_x) - cfg.friction_damping_ns_per_m * vel[:, 0]
+        stiffness, damping = rows * cfg.friction_stiffness_n_per_m, rows * cfg.friction_damping_ns_per_m
+        stick = -stiffness * (pos[:, 0] - anchor_x) - damping * vel[:, 0]
         slipping = jnp.abs(stick) > constants.FRICTION_STATIC * normal
         slip = jnp.sign(stick) * constants.FRICTION_DYNAMIC * normal
         friction = jnp.where(slipping, slip, stick)
         # A slipping point's anchor moves so that its spring holds the kinetic force.
-        new_anchor = jnp.where(slipping, pos[:, 0] + slip / cfg.friction_stiffness_n_per_m, anchor_x)
-        return normal, friction, new_anchor
+        new_anchor = jnp.where(slipping, pos[:, 0] + slip / stiffness, anchor_x)
+        friction_damping = jnp.where(in_contact & ~slipping, damping, 0.0)
+        return GroundForces(normal, friction, new_anchor, jnp.where(pushing, normal_damping, 0.0), friction_damping)
 
-    def interaction(self, state: PhysicsState, d, points, jacp):
-        """HEI and ground forces: exo generalized force, force on the human, the signals."""
-        q, qd, qdd, h_sites, h_vel, h_pitch, h_pitch_rate = self.human_signals(state)
-        n_hei = len(self.hei_site_ids)
+    def knee_stop_torque(self, qpos, qvel):
+        """One-sided knee stops: (torque (2,), d(torque)/d(rate) (2,) >= 0), zero until contact."""
+        past = jnp.maximum(constants.EXO_KNEE_STOP_RAD - qpos[self.knee_dofs], 0.0)
+        damping = constants.EXO_KNEE_STOP_DAMPING_NMS_PER_RAD2 * past
+        torque = constants.EXO_KNEE_STOP_STIFFNESS_NM_PER_RAD * past - damping * qvel[self.knee_dofs]
+        return jnp.where(past > 0, jnp.maximum(torque, 0.0), 0.0), jnp.where(torque > 0, damping, 0.0)
+
+    def interaction(self, state: PhysicsState, d, points, jacp) -> "Interaction":
+        """HEI, ground and knee-stop forces at the start of a substep, before the implicit
+        correction (see `Interaction`)."""
+        q, qd, qdd = gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)
+        (h_sites, h_pitch), (h_vel, h_pitch_rate) = jax.jvp(
+            self.human.sites, (state.human_root_pos, q), (state.human_root_vel, qd))
+        n_hei = self.n_hei
         pos2 = points[:, [0, 2]]
-        vel2 = jnp.einsum("pvk,v->pk", jacp, state.exo_qvel)[:, [0, 2]]
+        jac2 = jacp[:, :, [0, 2]]  # (n_points, nv, 2)
+        vel2 = jnp.einsum("pvk,v->pk", jac2, state.exo_qvel)
         # Linear HEI spring-dampers: force on the exo; the human gets the opposite.
-        deflection = pos2[:n_hei] - h_sites
-        deflection_rate = vel2[:n_hei] - h_vel
-        f_hei = -self.hei_stiffness[:, None] * deflection - self.hei_damping[:, None] * deflection_rate
-        # Back torsion on the pitch difference.
+        f_hei = (-self.hei_stiffness[:, None] * (pos2[:n_hei] - h_sites)
+                 - self.hei_damping[:, None] * (vel2[:n_hei] - h_vel))
+        point_damping = jnp.broadcast_to(self.hei_damping[:, None], (n_hei, 2))  # (n_hei, 2) x, z
         torque_back = (-constants.BACK_TORSION_STIFFNESS_NM_PER_RAD * (state.exo_qpos[self.pitch_dof] - h_pitch)
                        - constants.BACK_TORSION_DAMPING_NMS_PER_RAD * (state.exo_qvel[self.pitch_dof] - h_pitch_rate))
-        f_points = f_hei
-        info_ground = None
+        joint_damping = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(constants.BACK_TORSION_DAMPING_NMS_PER_RAD)
+        stop, stop_damping = self.knee_stop_torque(state.exo_qpos, state.exo_qvel)
+        joint_damping = joint_damping.at[self.knee_dofs].add(stop_damping)
+        joint_force = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(torque_back).at[self.knee_dofs].add(stop)
+        anchor = state.friction_anchor_x
         if self.config.contact == "penalty":
-            normal, friction, new_anchor = self.ground_forces(
-                pos2[n_hei:], vel2[n_hei:], state.friction_anchor_x)
-            f_points = jnp.concatenate([f_hei, jnp.stack([friction, normal], -1)])
-            info_ground = (normal, friction, new_anchor)
-        f3 = jnp.stack([f_points[:, 0], jnp.zeros(f_points.shape[0]), f_points[:, 1]], -1)
-        qfrc = jnp.einsum("pvk,pk->v", jacp[: f3.shape[0]], f3)
-        qfrc = qfrc.at[self.pitch_dof].add(torque_back)
-        # Components in the exo segment frames (x axis: sagittal/normal, z axis: vertical/along).
+            ground = self.ground_forces(pos2[n_hei:], vel2[n_hei:], anchor)
+            f_points = jnp.concatenate([f_hei, jnp.stack([ground.friction, ground.normal], -1)])
+            point_damping = jnp.concatenate(
+                [point_damping, jnp.stack([ground.friction_damping, ground.normal_damping], -1)])
+            anchor = ground.anchor_x
+        else:
+            f_points, jac2 = f_hei, jac2[:n_hei]
+        # Generalized damping D = sum_p J_p' C_p J_p (C_p diagonal in world x, z) + joint dampers.
+        damping = (jnp.einsum("pvk,pk,pwk->vw", jac2, point_damping, jac2)
+                   + jnp.diag(joint_damping))
+        qfrc = jnp.einsum("pvk,pk->v", jac2, f_points) + joint_force
+        return Interaction(qfrc=qfrc, damping=damping, point_force=f_points, point_damping=point_damping,
+                           point_jac=jac2, joint_force=joint_force, joint_damping=joint_damping,
+                           anchor_x=anchor, human_sites=h_sites, human_q=(q, qd, qdd))
+
+    def hei_signals(self, d, point_force, joint_force):
+        """The 11 HEI components (constants.HEI_COMPONENTS) from the forces on the exo:
+        back torque, then each interface's force in its exo segment frame."""
         axes = d.xmat[self.frame_body_ids][:, [0, 2], :][:, :, [0, 2]]  # (5, 2 world, 2 body)
-        comps = jnp.einsum("fwb,fw->fb", axes, f_hei[:5])  # (5, [n or S, t or V])
-        hei = jnp.concatenate([torque_back[None], comps.reshape(-1)])
-        force_on_human = -jnp.sum(f_hei, axis=0)
-        return qfrc, force_on_human, hei, f_hei[5:], (q, qd, qdd), h_sites, info_ground, pos2
+        comps = jnp.einsum("fwb,fw->fb", axes, point_force[:5])  # (5, [n or S, t or V])
+        return jnp.concatenate([joint_force[self.pitch_dof][None], comps.reshape(-1)])
 
     def substep(self, state: PhysicsState, torque) -> tuple[PhysicsState, SubstepInfo]:
         """Advance one physics step with the 4 motor torques (N m, ACTION_JOINTS order)."""
         d, points, jacp = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
-        qfrc, force_on_human, hei, foot_hei, (q, qd, qdd), h_sites, ground, pos2 = self.interaction(
-            state, d, points, jacp)
-        qfrc = qfrc + self.actuator_qfrc(torque)
-        n_hei = len(self.hei_site_ids)
+        it = self.interaction(state, d, points, jacp)
+        qfrc = it.qfrc + self.actuator_qfrc(torque)
+        n_hei = self.n_hei
         if self.config.contact == "penalty":
-            exo_qpos, exo_qvel = self.exo_integrate(d, state.exo_qpos, state.exo_qvel, qfrc)
-            normal, friction, anchor = ground
+            exo_qpos, exo_qvel, qacc = self.exo_integrate(d, state.exo_qpos, state.exo_qvel, qfrc, it.damping)
+            dv = self.dt * qacc
+            # The forces that acted: the implicit dampers' share of the velocity change removed.
+            point_force = it.point_force - it.point_damping * jnp.einsum("pvk,v->pk", it.point_jac, dv)
+            joint_force = it.joint_force - it.joint_damping * dv
+            normal, friction = point_force[n_hei:, 1], point_force[n_hei:, 0]
         else:
             dn = self.mjx_data0.replace(qpos=state.exo_qpos, qvel=state.exo_qvel, qfrc_applied=qfrc)
-            dn = mjx.step(self.mjx_exo, dn)
+            dn = mjx.step(self.mjx_exo, dn)  # MuJoCo's own integrator: the applied forces are explicit
+            point_force, joint_force = it.point_force, it.joint_force
             exo_qpos, exo_qvel = dn.qpos, dn.qvel
             normal = friction = jnp.zeros(self.n_contact)
-            anchor = state.friction_anchor_x
+        f_hei = point_force[:n_hei]
+        force_on_human = -jnp.sum(f_hei, axis=0)
         # Human root: m (a_root + c_rel'') = F_HEI->human + m g.
+        q, qd, qdd = it.human_q
         accel = force_on_human / self.human.mass_kg + self.gravity - self.human.com_offset_accel(q, qd, qdd)
         root_vel = state.human_root_vel + self.dt * accel
+        substep = state.substep + 1
         new_state = state.replace(
             exo_qpos=exo_qpos, exo_qvel=exo_qvel,
             human_root_pos=state.human_root_pos + self.dt * root_vel, human_root_vel=root_vel,
-            friction_anchor_x=anchor, time_s=state.time_s + self.dt)
+            friction_anchor_x=it.anchor_x, substep=substep, time_s=substep.astype(jnp.float32) * self.dt)
+        pos2 = points[:, [0, 2]]
         info = SubstepInfo(
-            hei=hei, foot_hei_n=foot_hei, contact_x=pos2[n_hei:, 0], contact_normal_n=normal,
-            contact_friction_n=friction, back_vertical_gap_m=pos2[0, 1] - h_sites[0, 1],
+            hei=self.hei_signals(d, point_force, joint_force), foot_hei_n=f_hei[5:],
+            contact_x=pos2[n_hei:, 0], contact_normal_n=normal,
+            contact_friction_n=friction, back_vertical_gap_m=pos2[0, 1] - it.human_sites[0, 1],
             exo_pitch_rad=state.exo_qpos[self.pitch_dof], force_on_human_n=force_on_human)
         return new_state, info
 
     # --- observation helpers -----------------------------------------------------
     def hei_and_back_gap(self, state: PhysicsState):
-        """The 11 HEI components (constants.HEI_COMPONENTS) of a state and the vertical
-        gap between the two sides of the back interface (exo - human, m), from one
-        kinematics pass."""
+        """The 11 HEI components (constants.HEI_COMPONENTS) of a state, before any
+        velocity change, and the vertical gap between the two sides of the back
+        interface (exo - human, m), from one kinematics pass."""
         d, points, jacp = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
-        out = self.interaction(state, d, points, jacp)
-        hei, human_sites, points2 = out[2], out[5], out[7]
-        return hei, points2[0, 1] - human_sites[0, 1]
+        it = self.interaction(state, d, points, jacp)
+        hei = self.hei_signals(d, it.point_force, it.joint_force)
+        return hei, points[0, 2] - it.human_sites[0, 1]
 
     def hei_components(self, state: PhysicsState) -> jax.Array:
         """The 11 HEI components (constants.HEI_COMPONENTS) of a state."""
@@ -358,7 +434,8 @@ class CoupledModel:
         anchor = points[n_hei:, 0]
         return PhysicsState(
             exo_qpos=qpos, exo_qvel=qvel, human_root_pos=self.root_offset + root_slide,
-            human_root_vel=root_vel, friction_anchor_x=anchor, time_s=jnp.zeros(()),
+            human_root_vel=root_vel, friction_anchor_x=anchor, substep=jnp.zeros((), jnp.int32),
+            time_s=jnp.zeros(()),
             period_s=period_s, phase0=phase0)
 
 

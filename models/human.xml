@@ -5,7 +5,7 @@
   <option timestep="0.0005"/>
 
   <worldbody>
-    <body name="human_trunk" pos="0 0 0.89934">
+    <body name="human_trunk" pos="0 0 0.879708">
       <inertial pos="0 0 0.268651" mass="35.5652" diaginertia="1.56154 1.56154 1.56154"/>
       <joint name="human_root_x" type="slide" axis="1 0 0"/>
       <joint name="human_root_z" type="slide"/>
@@ -24,11 +24,11 @@
           <geom size="0.045 0.206394" pos="0 0 -0.206394" type="capsule" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
           <site name="human_shank_r" size="0.015" pos="0 0 -0.206394"/>
           <body name="human_foot_r" pos="0 0 -0.412788">
-            <inertial pos="0.0743488 0 -0.032721" mass="0.8083" diaginertia="0.00347304 0.00347304 0.00347304"/>
+            <inertial pos="0.0511963 0 -0.0225104" mass="0.8083" diaginertia="0.00350648 0.00350648 0.00350648"/>
             <joint name="human_ankle_r" axis="0 -1 0"/>
-            <geom size="0.127528 0.04 0.032721" pos="0.0892696 0 -0.032721" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
-            <site name="human_heel_r" size="0.012" pos="-0.0382584 0 -0.065442"/>
-            <site name="human_toe_r" size="0.012" pos="0.145382 0 -0.065442"/>
+            <geom size="0.12814 0.04 0.0225104" pos="0.0661887 0 -0.0225104" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
+            <site name="human_heel_r" size="0.012" pos="-0.0619518 0 -0.0450207"/>
+            <site name="human_toe_r" size="0.012" pos="0.122571 0 -0.0450207"/>
           </body>
         </body>
       </body>
@@ -43,11 +43,11 @@
           <geom size="0.045 0.206394" pos="0 0 -0.206394" type="capsule" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
           <site name="human_shank_l" size="0.015" pos="0 0 -0.206394"/>
           <body name="human_foot_l" pos="0 0 -0.412788">
-            <inertial pos="0.0743488 0 -0.032721" mass="0.8083" diaginertia="0.00347304 0.00347304 0.00347304"/>
+            <inertial pos="0.0511963 0 -0.0225104" mass="0.8083" diaginertia="0.00350648 0.00350648 0.00350648"/>
             <joint name="human_ankle_l" axis="0 -1 0"/>
-            <geom size="0.127528 0.04 0.032721" pos="0.0892696 0 -0.032721" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
-            <site name="human_heel_l" size="0.012" pos="-0.0382584 0 -0.065442"/>
-            <site name="human_toe_l" size="0.012" pos="0.145382 0 -0.065442"/>
+            <geom size="0.12814 0.04 0.0225104" pos="0.0661887 0 -0.0225104" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
+            <site name="human_heel_l" size="0.012" pos="-0.0619518 0 -0.0450207"/>
+            <site name="human_toe_l" size="0.012" pos="0.122571 0 -0.0450207"/>
           </body>
         </body>
       </body>

@@ -8,7 +8,7 @@
     <geom name="floor" size="0 0 0.05" type="plane" contype="0" rgba="0.8 0.8 0.8 1"/>
     <camera name="side" quat="0.707107 0.707107 0 0" pos="0 -3.2 1" mode="trackcom"/>
     <light name="sun" pos="0 -1 3" dir="0 0.287348 -0.957826" type="directional"/>
-    <body name="human_trunk" pos="0 0 0.89934">
+    <body name="human_trunk" pos="0 0 0.879708">
       <inertial pos="0 0 0.268651" mass="35.5652" diaginertia="1.56154 1.56154 1.56154"/>
       <joint name="human_root_x" type="slide" axis="1 0 0"/>
       <joint name="human_root_z" type="slide"/>
@@ -27,11 +27,11 @@
           <geom size="0.045 0.206394" pos="0 0 -0.206394" type="capsule" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
           <site name="human_shank_r" size="0.015" pos="0 0 -0.206394"/>
           <body name="human_foot_r" pos="0 0 -0.412788">
-            <inertial pos="0.0743488 0 -0.032721" mass="0.8083" diaginertia="0.00347304 0.00347304 0.00347304"/>
+            <inertial pos="0.0511963 0 -0.0225104" mass="0.8083" diaginertia="0.00350648 0.00350648 0.00350648"/>
             <joint name="human_ankle_r" axis="0 -1 0"/>
-            <geom size="0.127528 0.04 0.032721" pos="0.0892696 0 -0.032721" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
-            <site name="human_heel_r" size="0.012" pos="-0.0382584 0 -0.065442"/>
-            <site name="human_toe_r" size="0.012" pos="0.145382 0 -0.065442"/>
+            <geom size="0.12814 0.04 0.0225104" pos="0.0661887 0 -0.0225104" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
+            <site name="human_heel_r" size="0.012" pos="-0.0619518 0 -0.0450207"/>
+            <site name="human_toe_r" size="0.012" pos="0.122571 0 -0.0450207"/>
           </body>
         </body>
       </body>
@@ -46,16 +46,16 @@
           <geom size="0.045 0.206394" pos="0 0 -0.206394" type="capsule" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
           <site name="human_shank_l" size="0.015" pos="0 0 -0.206394"/>
           <body name="human_foot_l" pos="0 0 -0.412788">
-            <inertial pos="0.0743488 0 -0.032721" mass="0.8083" diaginertia="0.00347304 0.00347304 0.00347304"/>
+            <inertial pos="0.0511963 0 -0.0225104" mass="0.8083" diaginertia="0.00350648 0.00350648 0.00350648"/>
             <joint name="human_ankle_l" axis="0 -1 0"/>
-            <geom size="0.127528 0.04 0.032721" pos="0.0892696 0 -0.032721" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
-            <site name="human_heel_l" size="0.012" pos="-0.0382584 0 -0.065442"/>
-            <site name="human_toe_l" size="0.012" pos="0.145382 0 -0.065442"/>
+            <geom size="0.12814 0.04 0.0225104" pos="0.0661887 0 -0.0225104" type="box" contype="0" conaffinity="0" group="1" rgba="0.85 0.65 0.55 0.6" mass="0"/>
+            <site name="human_heel_l" size="0.012" pos="-0.0619518 0 -0.0450207"/>
+            <site name="human_toe_l" size="0.012" pos="0.122571 0 -0.0450207"/>
           </body>
         </body>
       </body>
     </body>
-    <body name="exo_trunk" pos="0 0 0.89934">
+    <body name="exo_trunk" pos="0 0 0.879708">
       <inertial pos="-0.08 0 0.2" mass="30" diaginertia="1.2 1.2 1.2"/>
       <joint name="exo_root_x" type="slide" axis="1 0 0"/>
       <joint name="exo_root_z" type="slide"/>
@@ -74,31 +74,31 @@
           <geom size="0.02 0.206394" pos="0 0 -0.206394" type="capsule" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
           <site name="exo_shank_r" size="0.02" pos="0 0.06 -0.206394" rgba="1 0.2 0.2 1"/>
           <body name="exo_foot_r" pos="0 0 -0.412788">
-            <inertial pos="0.0535618 0 -0.070442" mass="1.5" diaginertia="0.00421547 0.00421547 0.00421547"/>
+            <inertial pos="0.0661887 0 -0.0500207" mass="1.5" diaginertia="0.00820999 0.00820999 0.00820999"/>
             <joint name="exo_ankle_r" axis="0 -1 0"/>
-            <geom size="0.0918202 0.076145 0.005" pos="0.0535618 0.03 -0.070442" type="box" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
-            <geom name="exo_contact_r_0" size="0.005" pos="-0.0382584 0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_1" size="0.005" pos="0.00765168 0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_2" size="0.005" pos="0.0535618 0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_3" size="0.005" pos="0.0994718 0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_4" size="0.005" pos="0.145382 0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_5" size="0.005" pos="-0.0382584 0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_6" size="0.005" pos="0.00765168 0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_7" size="0.005" pos="0.0535618 0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_8" size="0.005" pos="0.0994718 0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_r_9" size="0.005" pos="0.145382 0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <site name="exo_heel_r" size="0.012" pos="-0.0382584 0.06 -0.065442" rgba="1 0.2 0.2 1"/>
-            <site name="exo_toe_r" size="0.012" pos="0.145382 0.06 -0.065442" rgba="1 0.2 0.2 1"/>
-            <site name="exo_contact_r_0" size="0.006" pos="-0.0382584 0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_1" size="0.006" pos="0.00765168 0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_2" size="0.006" pos="0.0535618 0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_3" size="0.006" pos="0.0994718 0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_4" size="0.006" pos="0.145382 0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_5" size="0.006" pos="-0.0382584 0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_6" size="0.006" pos="0.00765168 0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_7" size="0.006" pos="0.0535618 0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_8" size="0.006" pos="0.0994718 0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_r_9" size="0.006" pos="0.145382 0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <geom size="0.12814 0.076145 0.005" pos="0.0661887 0.03 -0.0500207" type="box" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
+            <geom name="exo_contact_r_0" size="0.005" pos="-0.0611452 0.06 -0.05047" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_1" size="0.005" pos="-0.0534115 0.06 -0.0508097" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_2" size="0.005" pos="-0.0311626 0.06 -0.0504835" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_3" size="0.005" pos="0.00292357 0.06 -0.0498986" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_4" size="0.005" pos="0.0447195 0.06 -0.0480259" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_5" size="0.005" pos="0.0891735 0.06 -0.044379" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_6" size="0.005" pos="0.130924 0.06 -0.0393975" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_7" size="0.005" pos="0.164943 0.06 -0.0342223" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_8" size="0.005" pos="0.187139 0.06 -0.0303046" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_r_9" size="0.005" pos="0.194846 0.06 -0.0288443" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <site name="exo_heel_r" size="0.012" pos="-0.0619518 0.06 -0.0450207" rgba="1 0.2 0.2 1"/>
+            <site name="exo_toe_r" size="0.012" pos="0.122571 0.06 -0.0450207" rgba="1 0.2 0.2 1"/>
+            <site name="exo_contact_r_0" size="0.006" pos="-0.0611452 0.06 -0.05547" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_1" size="0.006" pos="-0.0534115 0.06 -0.0558097" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_2" size="0.006" pos="-0.0311626 0.06 -0.0554835" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_3" size="0.006" pos="0.00292357 0.06 -0.0548986" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_4" size="0.006" pos="0.0447195 0.06 -0.0530259" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_5" size="0.006" pos="0.0891735 0.06 -0.049379" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_6" size="0.006" pos="0.130924 0.06 -0.0443975" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_7" size="0.006" pos="0.164943 0.06 -0.0392223" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_8" size="0.006" pos="0.187139 0.06 -0.0353046" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_r_9" size="0.006" pos="0.194846 0.06 -0.0338443" rgba="0.1 0.8 0.1 1"/>
           </body>
         </body>
       </body>
@@ -113,31 +113,31 @@
           <geom size="0.02 0.206394" pos="0 0 -0.206394" type="capsule" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
           <site name="exo_shank_l" size="0.02" pos="0 -0.06 -0.206394" rgba="1 0.2 0.2 1"/>
           <body name="exo_foot_l" pos="0 0 -0.412788">
-            <inertial pos="0.0535618 0 -0.070442" mass="1.5" diaginertia="0.00421547 0.00421547 0.00421547"/>
+            <inertial pos="0.0661887 0 -0.0500207" mass="1.5" diaginertia="0.00820999 0.00820999 0.00820999"/>
             <joint name="exo_ankle_l" axis="0 -1 0"/>
-            <geom size="0.0918202 0.076145 0.005" pos="0.0535618 -0.03 -0.070442" type="box" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
-            <geom name="exo_contact_l_0" size="0.005" pos="-0.0382584 -0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_1" size="0.005" pos="0.00765168 -0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_2" size="0.005" pos="0.0535618 -0.106145 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_3" size="0.005" pos="0.0994718 -0.106145 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_4" size="0.005" pos="0.145382 -0.106145 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_5" size="0.005" pos="-0.0382584 -0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_6" size="0.005" pos="0.00765168 -0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_7" size="0.005" pos="0.0535618 -0.013855 -0.070442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_8" size="0.005" pos="0.0994718 -0.013855 -0.067942" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <geom name="exo_contact_l_9" size="0.005" pos="0.145382 -0.013855 -0.060442" conaffinity="0" group="3" friction="0.9" solref="-20000 -400" mass="0"/>
-            <site name="exo_heel_l" size="0.012" pos="-0.0382584 -0.06 -0.065442" rgba="1 0.2 0.2 1"/>
-            <site name="exo_toe_l" size="0.012" pos="0.145382 -0.06 -0.065442" rgba="1 0.2 0.2 1"/>
-            <site name="exo_contact_l_0" size="0.006" pos="-0.0382584 -0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_1" size="0.006" pos="0.00765168 -0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_2" size="0.006" pos="0.0535618 -0.106145 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_3" size="0.006" pos="0.0994718 -0.106145 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_4" size="0.006" pos="0.145382 -0.106145 -0.065442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_5" size="0.006" pos="-0.0382584 -0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_6" size="0.006" pos="0.00765168 -0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_7" size="0.006" pos="0.0535618 -0.013855 -0.075442" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_8" size="0.006" pos="0.0994718 -0.013855 -0.072942" rgba="0.1 0.8 0.1 1"/>
-            <site name="exo_contact_l_9" size="0.006" pos="0.145382 -0.013855 -0.065442" rgba="0.1 0.8 0.1 1"/>
+            <geom size="0.12814 0.076145 0.005" pos="0.0661887 -0.03 -0.0500207" type="box" contype="0" conaffinity="0" group="1" rgba="0.3 0.35 0.45 1" mass="0"/>
+            <geom name="exo_contact_l_0" size="0.005" pos="-0.0611452 -0.06 -0.05047" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_1" size="0.005" pos="-0.0534115 -0.06 -0.0508097" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_2" size="0.005" pos="-0.0311626 -0.06 -0.0504835" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_3" size="0.005" pos="0.00292357 -0.06 -0.0498986" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_4" size="0.005" pos="0.0447195 -0.06 -0.0480259" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_5" size="0.005" pos="0.0891735 -0.06 -0.044379" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_6" size="0.005" pos="0.130924 -0.06 -0.0393975" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_7" size="0.005" pos="0.164943 -0.06 -0.0342223" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_8" size="0.005" pos="0.187139 -0.06 -0.0303046" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <geom name="exo_contact_l_9" size="0.005" pos="0.194846 -0.06 -0.0288443" conaffinity="0" group="3" friction="0.9" solref="0.01" mass="0"/>
+            <site name="exo_heel_l" size="0.012" pos="-0.0619518 -0.06 -0.0450207" rgba="1 0.2 0.2 1"/>
+            <site name="exo_toe_l" size="0.012" pos="0.122571 -0.06 -0.0450207" rgba="1 0.2 0.2 1"/>
+            <site name="exo_contact_l_0" size="0.006" pos="-0.0611452 -0.06 -0.05547" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_1" size="0.006" pos="-0.0534115 -0.06 -0.0558097" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_2" size="0.006" pos="-0.0311626 -0.06 -0.0554835" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_3" size="0.006" pos="0.00292357 -0.06 -0.0548986" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_4" size="0.006" pos="0.0447195 -0.06 -0.0530259" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_5" size="0.006" pos="0.0891735 -0.06 -0.049379" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_6" size="0.006" pos="0.130924 -0.06 -0.0443975" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_7" size="0.006" pos="0.164943 -0.06 -0.0392223" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_8" size="0.006" pos="0.187139 -0.06 -0.0353046" rgba="0.1 0.8 0.1 1"/>
+            <site name="exo_contact_l_9" size="0.006" pos="0.194846 -0.06 -0.0338443" rgba="0.1 0.8 0.1 1"/>
           </body>
         </body>
       </body>

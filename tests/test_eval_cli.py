@@ -53,8 +53,12 @@ def test_missing_policy_is_a_clear_error(tmp_path, capsys):
 
 
 def test_window_is_whole_cycles():
-    # 5 cycles at 2.8 km/h (T = 1.392 s) are 174 policy steps of 40 ms.
-    assert protocol.steps_for(constants.PERIOD_MAX_S, 5, constants.POLICY_DT_S) == 174
+    # 5 cycles of 1.392 s are 174 policy steps of 40 ms (6.96 s / 0.04 s = 174);
+    # at 2.8 km/h the default wearer's stride (1.288 m) takes 1.656 s, 207 steps.
+    assert protocol.steps_for(1.392, 5, constants.POLICY_DT_S) == 174
+    period = constants.period_from_speed_kmh(2.8)
+    assert period == pytest.approx(3.6 * constants.DEFAULT_STRIDE_LENGTH_M / 2.8)
+    assert protocol.steps_for(period, 5, constants.POLICY_DT_S) == round(5 * period / 0.04)
 
 
 def test_exported_policy_is_evaluated(tmp_path):

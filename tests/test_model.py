@@ -19,7 +19,7 @@ def test_scene_has_every_named_site_and_human_never_collides():
     names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SITE, i) for i in range(m.nsite)}
     for site in constants.HEI_SITES:
         assert f"human_{site}" in names and f"exo_{site}" in names
-    n_contact = 2 * 2 * model.ExoDesign().contact_points_per_row
+    n_contact = 2 * model.ExoDesign().contact_points_per_foot
     assert sum(n.startswith("exo_contact_") for n in names) == n_contact
     for g in range(m.ngeom):
         body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])

@@ -54,7 +54,7 @@ def test_mjx_exo_dynamics_match_c_mujoco(model):
         def body(c, inputs):
             f, tau = inputs
             dd, _, _ = model.exo_kinematics(*c)
-            return model.exo_integrate(dd, c[0], c[1], f + model.actuator_qfrc(tau)), None
+            return model.exo_integrate(dd, c[0], c[1], f + model.actuator_qfrc(tau))[:2], None
         return jax.lax.scan(body, (qpos, qvel), (qfrc, torque))[0]
 
     qpos, qvel = mjx_run(jnp.asarray(d.qpos, jnp.float32), jnp.asarray(d.qvel, jnp.float32))
@@ -114,9 +114,11 @@ def test_hei_zero_deflection_gives_zero_force(model):
     state = model.reset(0.1, 1.0)
     hei = np.asarray(model.hei_components(state))
     np.testing.assert_allclose(hei, 0.0, atol=1e-3)
-    _, info = model.substep(state, jnp.zeros(4))
-    # Foot springs are 5e5 N/m: float32 round-off of ~1 m positions is ~0.05 N.
-    np.testing.assert_allclose(np.asarray(info.foot_hei_n), 0.0, atol=0.1)
+    # The forces at the start of the substep (those reported also hold the implicit
+    # dampers' share of the step's velocity change). Foot springs are 5e5 N/m:
+    # float32 round-off of ~1 m positions is ~0.05 N.
+    it = model.interaction(state, *model.exo_kinematics(state.exo_qpos, state.exo_qvel))
+    np.testing.assert_allclose(np.asarray(it.point_force[5:model.n_hei]), 0.0, atol=0.1)
 
 
 def test_hei_normal_tangential_decomposition_by_hand(model):
@@ -176,15 +178,19 @@ def test_hei_equal_and_opposite_system_momentum(model, rollout):
 def test_ground_never_pulls_and_friction_within_cone(model, rollout):
     _, _, infos = rollout
     assert (infos.contact_normal_n >= 0).all()
-    assert (np.abs(infos.contact_friction_n) <= constants.FRICTION_STATIC * infos.contact_normal_n + 1e-3).all()
+    # The law caps friction at mu_s N; the forces that acted also hold the implicit
+    # damper's share of the step's velocity change, which at the stick-slip edge may
+    # exceed the cap by a few per cent (measured: 1.7 % once in a 4-cycle walk).
+    cone = constants.FRICTION_STATIC * infos.contact_normal_n
+    assert (np.abs(infos.contact_friction_n) <= 1.03 * cone + 0.05).all()
     assert infos.contact_normal_n.max() > 50  # the feet are loaded
     # Random states of the law itself: points above, in and moving out of the floor.
     rng = np.random.default_rng(1)
     pos = jnp.asarray(rng.uniform([-1, -0.02], [1, 0.01], (2000, 2)), jnp.float32)
     vel = jnp.asarray(rng.uniform(-2, 2, (2000, 2)), jnp.float32)
     anchor = pos[:, 0] + jnp.asarray(rng.uniform(-0.02, 0.02, 2000), jnp.float32)
-    normal, friction, _ = model.ground_forces(pos, vel, anchor)
-    normal, friction = np.asarray(normal), np.asarray(friction)
+    ground = model.ground_forces(pos, vel, anchor)
+    normal, friction = np.asarray(ground.normal), np.asarray(ground.friction)
     assert (normal >= 0).all()
     assert (normal[np.asarray(pos[:, 1]) > 0] == 0).all()
     assert (np.abs(friction) <= constants.FRICTION_STATIC * normal + 1e-4).all()

@@ -52,8 +52,9 @@ class _Plan:
     alive_window: np.ndarray  # (n_speeds, n_steps) bool: terminations count up to the window's end
 
 
-def _plan(speeds_kmh, cycles: int, warmup_cycles: int, dt: float) -> _Plan:
-    periods = np.array([constants.period_from_speed_kmh(v) for v in speeds_kmh])
+def _plan(speeds_kmh, cycles: int, warmup_cycles: int, dt: float, stride_length_m: float) -> _Plan:
+    """Speeds walk the wearer's stride: period = stride length / speed."""
+    periods = np.array([constants.period_from_speed_kmh(v, stride_length_m) for v in speeds_kmh])
     n_steps = max(steps_for(p, warmup_cycles + cycles, dt) for p in periods)
     start = np.array([steps_for(p, warmup_cycles, dt) for p in periods])
     stop = np.array([steps_for(p, warmup_cycles + cycles, dt) for p in periods])
@@ -97,7 +98,7 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
     pd_env = _pd_env(env_config, model)
     passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", time_limit=False),
                                  pd_env.model)
-    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt)
+    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
 
     names = ["passive", "oracle"] + (["policy"] if policy_fn is not None else [])
     n_pd = len(names) - 1
@@ -137,7 +138,7 @@ def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = en
     `policy_apply(params, obs (25,)) -> action (4,)`. Divide by `run_sweep(None).rms[0]`
     (passive, the same starts) for the ratios of Eq. (7)."""
     pd_env = _pd_env(env_config, model)
-    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt)
+    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
 
     def sweep(params):
         def one_speed(state):
