@@ -134,7 +134,7 @@ def plot_last_cycle(path, speeds_kmh, infos, samples_per_cycle, cycles):
     plt.close(fig)
 
 
-def run(out_dir, speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = 10, record_every: int = 4,
+def run(out_dir, speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = 10, record_every: int = 1,
         model: physics.CoupledModel = None):
     model = model or physics.CoupledModel()
     out_dir = pathlib.Path(out_dir)

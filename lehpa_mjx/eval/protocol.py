@@ -33,9 +33,11 @@ class SweepResult:
     terminated: np.ndarray  # (n_controllers, n_speeds) bool
     phase: np.ndarray  # (n_speeds, n_steps) gait phase at each policy step's end
     measured: np.ndarray  # (n_speeds, n_steps) bool: step inside the measurement window
-    hei: np.ndarray  # (n_controllers, n_speeds, n_steps, 11) HEI at each policy step's end
+    hei: np.ndarray  # (n_controllers, n_speeds, n_steps * substeps, 11) HEI at every 2 kHz substep
+    substep_phase: np.ndarray  # (n_speeds, n_steps * substeps) gait phase at each substep's start
     exo_angles: np.ndarray  # (n_controllers, n_speeds, n_steps, 4) ACTION_JOINTS, rad
     human_angles: np.ndarray  # (n_speeds, n_steps, 4)
+    cycles: int  # gait cycles in each speed's measurement window
 
 
 def steps_for(period_s: float, cycles: float, policy_dt_s: float) -> int:
@@ -70,13 +72,15 @@ def _rollout(env, action_fn, state, n_steps: int):
         s = env.step(s, action_fn(s))
         joints = s.pipeline_state.physics.exo_qpos[env.joint_dof]
         human = env.model.human_angles(s.pipeline_state.physics)[env_lib.HUMAN_ANGLE_INDEX]
-        return s, (s.info["hei_sq_mean"], s.obs[-len(constants.HEI_COMPONENTS):],
-                   s.metrics["termination"], joints, human, s.pipeline_state.physics.time_s)
+        hei = s.info["hei_substeps"] if "hei_substeps" in s.info else s.obs[-len(constants.HEI_COMPONENTS):]
+        return s, (s.info["hei_sq_mean"], hei, s.metrics["termination"], joints, human,
+                   s.pipeline_state.physics.time_s)
     return jax.lax.scan(body, state, None, length=n_steps)[1]
 
 
-def _pd_env(env_config, model=None):
-    return env_lib.ExoEnv(dataclasses.replace(env_config, control="pd", time_limit=False), model)
+def _pd_env(env_config, model=None, record_substep_hei=False):
+    return env_lib.ExoEnv(dataclasses.replace(env_config, control="pd", time_limit=False,
+                                              record_substep_hei=record_substep_hei), model)
 
 
 def _start_states(env, plan: _Plan):
@@ -95,9 +99,9 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
               speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = constants.EVAL_CYCLES,
               warmup_cycles: int = 1, model=None) -> SweepResult:
     """Passive, oracle and (if given) `policy_fn(obs (25,)) -> action (4,)` at each speed."""
-    pd_env = _pd_env(env_config, model)
-    passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", time_limit=False),
-                                 pd_env.model)
+    pd_env = _pd_env(env_config, model, record_substep_hei=True)
+    passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", time_limit=False,
+                                                     record_substep_hei=True), pd_env.model)
     plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
 
     names = ["passive", "oracle"] + (["policy"] if policy_fn is not None else [])
@@ -125,8 +129,13 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
     rms = _rms_in_window(hei_sq, plan.measured)
     terminated = ((term > 0) & plan.alive_window[None]).any(axis=2)
     phase = (time_s[0] / plan.periods[:, None]) % 1.0
+    substeps = hei.shape[3]  # (controller, speed, step, substep, 11)
+    step_start = time_s[0] - pd_env.dt  # time at the start of each policy step
+    substep_time = step_start[..., None] + pd_env.model.dt * np.arange(substeps)
+    substep_phase = (substep_time / plan.periods[:, None, None]).reshape(len(plan.periods), -1) % 1.0
+    hei = hei.reshape(hei.shape[0], hei.shape[1], -1, hei.shape[-1])
     return SweepResult(tuple(names), tuple(speeds_kmh), rms, terminated, phase, plan.measured,
-                       hei, joints, human[0])
+                       hei, substep_phase, joints, human[0], cycles)
 
 
 def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
@@ -156,8 +165,18 @@ def nominal_speed_index(speeds_kmh) -> int:
 
 
 def fold_cycle(result: SweepResult, speed_index: int, values: np.ndarray):
-    """Measured samples of one speed, sorted by gait phase: (phase (n,), values (n, ...))."""
+    """The last measured gait cycle of one speed, sorted by gait phase:
+    (phase (n,), values (n, ...)). `values` has one row per policy step, or one per
+    substep (as `result.hei`)."""
     mask = result.measured[speed_index]
-    order = np.argsort(result.phase[speed_index][mask])
-    return result.phase[speed_index][mask][order], values[mask][order]
+    phase = result.phase[speed_index]
+    if len(values) != len(mask):  # per substep: each step's substeps share its window flag
+        mask = np.repeat(mask, len(values) // len(mask))
+        phase = result.substep_phase[speed_index]
+    window = np.flatnonzero(mask)
+    per_cycle = int(round(len(window) / result.cycles))
+    last = window[-per_cycle:]
+    order = np.argsort(phase[last])
+    return phase[last][order], values[last][order]
+
 
