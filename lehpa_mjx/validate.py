@@ -107,14 +107,18 @@ def last_cycle(x, period_s: float, dt: float, cycles: int):
     return x[stop - per: stop]
 
 
+def per_foot_bw(model: physics.CoupledModel, point_forces):
+    """Each foot's total of a per-contact-point force, over the pair's weight: (..., 2)."""
+    per_foot = model.n_contact // 2
+    return np.stack([point_forces[..., :per_foot].sum(-1), point_forces[..., per_foot:].sum(-1)], -1) / model.weight_n
+
+
 def simulated_forces(model: physics.CoupledModel, info, period_s: float, cycles: int) -> FootForces:
     """The pair's GRF per foot over its last cycle, over the pair's weight, from one
     environment's per-substep info."""
-    per_foot = model.n_contact // 2
     cut = lambda x: last_cycle(x, period_s, model.dt, cycles)
-    normal, friction = cut(info.contact_normal_n), cut(info.contact_friction_n)
-    vertical = np.stack([normal[:, :per_foot].sum(1), normal[:, per_foot:].sum(1)], 1) / model.weight_n
-    horizontal = np.stack([friction[:, :per_foot].sum(1), friction[:, per_foot:].sum(1)], 1) / model.weight_n
+    vertical = per_foot_bw(model, cut(info.contact_normal_n))
+    horizontal = per_foot_bw(model, cut(info.contact_friction_n))
     accel = cut(info.force_on_human_n)[:, 1] / model.human.mass_kg - constants.GRAVITY_M_PER_S2
     return FootForces(np.arange(len(vertical)) / len(vertical), vertical, horizontal, accel, model.weight_n)
 
@@ -215,15 +219,12 @@ def touchdown_jumps(vertical_bw, weight_n: float, dt: float):
 
 def substep_signals(model, infos, periods_s, cycles: int) -> dict:
     """Oscillation and touchdown measures at every speed of a batched per-substep run."""
-    per_foot = model.n_contact // 2
     out = []
     for i, period in enumerate(periods_s):
         info = jax.tree.map(lambda x: x[i], infos)
         cut = lambda x: last_cycle(x, period, model.dt, cycles)
-        normal = cut(info.contact_normal_n)
-        vertical = np.stack([normal[:, :per_foot].sum(1), normal[:, per_foot:].sum(1)], 1) / model.weight_n
-        run_vertical = np.stack([info.contact_normal_n[:, :per_foot].sum(1),
-                                 info.contact_normal_n[:, per_foot:].sum(1)], 1) / model.weight_n
+        run_vertical = per_foot_bw(model, info.contact_normal_n)
+        vertical = cut(run_vertical)
         hei = cut(info.hei)
         out.append({
             "period_s": float(period),
@@ -326,6 +327,16 @@ def check_bounds(report: dict) -> dict:
 
 
 # --- figures ------------------------------------------------------------------------
+def _over_cycle(fig, ax, ylabel, path):
+    """Label a gait-cycle axis, add grid and legend, save the figure."""
+    ax.set_xlabel("% gait cycle (0 = right heel strike)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def plot_grf(path, sim: FootForces, data: FootForces):
     fig = Figure(figsize=(11, 7.5))
     axes = fig.subplots(2, 1, sharex=True)
@@ -352,18 +363,12 @@ def plot_com_accel(path, sim: FootForces, data: FootForces):
     ax = fig.subplots()
     ax.plot(100 * sim.phase, sim.com_accel_z, lw=1.2, label="simulated human (HEI force / mass - g)")
     ax.plot(100 * data.phase, data.com_accel_z, ls="--", lw=1.5, label="subject01 (measured GRF / mass - g)")
-    ax.set_xlabel("% gait cycle (0 = right heel strike)")
-    ax.set_ylabel("CoM vertical acceleration [m/s^2]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _over_cycle(fig, ax, "CoM vertical acceleration [m/s^2]", path)
 
 
 def plot_substeps(path, model, info, period_s: float, cycles: int):
     """One right touchdown, every substep: both feet's vertical force and the shank HEI."""
-    per_foot = model.n_contact // 2
-    vertical = info.contact_normal_n[:, :per_foot].sum(1) / model.weight_n
+    vertical = per_foot_bw(model, info.contact_normal_n)[:, 0]
     start = int(round((cycles - 1) * period_s / model.dt))
     stance = vertical[start:] * model.weight_n > STANCE_THRESHOLD_N
     rise = start + int(np.flatnonzero(stance[1:] & ~stance[:-1])[0]) + 1
@@ -392,12 +397,7 @@ def plot_geometry(path, wearer=model_lib.Wearer()):
     ax.plot(100 * phase, 100 * low[:, 0], color="tab:green", label="right foot")
     ax.plot(100 * phase, 100 * low[:, 1], color="tab:red", label="left foot")
     ax.fill_between(100 * phase, 100 * low.min(), 100 * low.max(), where=ds, color="0.9", label="data's double support")
-    ax.set_xlabel("% gait cycle (0 = right heel strike)")
-    ax.set_ylabel("lowest sole point, relative to the hip [cm]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _over_cycle(fig, ax, "lowest sole point, relative to the hip [cm]", path)
 
 
 # --- the whole validation -----------------------------------------------------------

@@ -1,5 +1,9 @@
 """The committed results still hold on this machine: the exported best policy
-(experiments/results/best, trained on an H100) re-evaluated here gives its recorded lambda*."""
+(experiments/results/best, trained on an H100 on the landed physics of commit
+5ed4024) re-evaluated here gives the lambda* recorded for it on the current physics
+(experiments/results/best/cpu_reeval, `python -m lehpa_mjx.eval --policy
+experiments/results/best --out experiments/results/best/cpu_reeval`). A change of
+the physics moves this number: re-evaluate, or retrain, and record it again."""
 
 import json
 
@@ -10,14 +14,15 @@ from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.eval import metrics, protocol
 
 BEST = constants.RESULTS_DIR / "best"
+REEVALUATED = BEST / "cpu_reeval"
 REPRODUCE_TOLERANCE = 0.01  # |lambda* here - lambda* recorded|, issue 6
 
 
 def test_committed_best_policy_reproduces_its_recorded_lambda():
-    recorded = json.loads((BEST / "report.json").read_text())
+    recorded = json.loads((REEVALUATED / "report.json").read_text())
     policy_fn, _, env_dict = eval_cli.load_policy(str(BEST))
     result = protocol.run_sweep(policy_fn, env_lib.EnvConfig.from_dict(env_dict))
     here = metrics.summarise(result.rms[2], result.rms[0], terminated=result.terminated[2])
     assert here["all_speeds_completed"]
     assert here["global_ratio"] == pytest.approx(recorded["global_ratio"], abs=REPRODUCE_TOLERANCE)
-    assert here["global_ratio"] <= 0.45  # the issue's goal, with the rounding of the H100 run
+    assert here["global_ratio"] <= 0.45  # issue 6's goal
