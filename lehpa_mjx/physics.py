@@ -289,9 +289,7 @@ class CoupledModel:
         penetration = jnp.maximum(-pos[:, 1], 0.0)
         in_contact = penetration > 0
         normal_damping = rows * constants.GROUND_HC_DAMPING_NS_PER_M2 * penetration  # N s/m, 0 at touchdown
-        ref = constants.GROUND_HC_REFERENCE_PENETRATION_M
-        elastic = rows * constants.GROUND_STIFFNESS_N_PER_M * ref * (penetration / ref) ** constants.GROUND_EXPONENT
-        normal = elastic - normal_damping * vel[:, 1]
+        normal = rows * constants.GROUND_STIFFNESS_N_PER_M * penetration - normal_damping * vel[:, 1]
         pushing = in_contact & (normal > 0)
         normal = jnp.where(pushing, normal, 0.0)  # never pulls
         cfg = self.config
