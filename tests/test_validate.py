@@ -101,7 +101,7 @@ def test_time_is_counted_not_summed(model):
     drifted 2.4 ms behind)."""
     state = model.reset(0.0, 1.2)
     late = state.replace(substep=jnp.asarray(29_999, jnp.int32))
-    after, _ = model.substep(late, jnp.zeros(4))
+    after, _ = jax.jit(model.substep)(late, jnp.zeros(4))
     assert int(after.substep) == 30_000
     assert float(after.time_s) == pytest.approx(15.0, abs=1e-6)
 
