@@ -110,11 +110,10 @@ class StrideKinematics:
 
 def residuals(v, kin: StrideKinematics):
     p = dict(zip(PARAMETERS, v))
-    gap = kin.lowest(p)
-    low = gap
+    low = kin.lowest(p)
     both = kin.stance.all(1)
-    r = [np.where(kin.stance, gap + STANCE_SINKAGE_M, 0.0).ravel() / FLOOR_SCALE_M,
-         np.where(both, gap[:, 0] - gap[:, 1], 0.0) / DOUBLE_SUPPORT_SCALE_M,
+    r = [np.where(kin.stance, low + STANCE_SINKAGE_M, 0.0).ravel() / FLOOR_SCALE_M,
+         np.where(both, low[:, 0] - low[:, 1], 0.0) / DOUBLE_SUPPORT_SCALE_M,
          np.where(~kin.stance, np.minimum(low - SWING_CLEARANCE_M, 0.0), 0.0).ravel() / CLEARANCE_SCALE_M,
          [max(0.0, p["toe"] - p["heel"] - MAX_FOOT_LENGTH_M) / 0.001],
          PRIOR_WEIGHT * np.array([(p[k] - START[k]) / PRIOR_SCALE[k] for k in PARAMETERS])]
@@ -143,7 +142,7 @@ def fit(kin: StrideKinematics = None) -> dict:
     result = optimize.least_squares(residuals, v0, bounds=(lower, upper), x_scale=scale, diff_step=1e-3,
                                     args=(kin,))
     p = dict(zip(PARAMETERS, result.x.tolist()))
-    low = gap = kin.lowest(p)
+    low = kin.lowest(p)
     both = kin.stance.all(1)
     stature = p["thigh"] / model_lib.STATURE_FRACTIONS["thigh"]
     belt = belt_speed_m_per_s(kin, p)
@@ -158,9 +157,9 @@ def fit(kin: StrideKinematics = None) -> dict:
             "heel_rocker_rise": p["heel_rocker_rise"] / stature,
             "toe_rocker_start": p["toe_rocker_start"] / stature, "toe_rocker_rise": p["toe_rocker_rise"] / stature,
             "sole_pitch_rad": p["sole_pitch"]},
-        "double_support_gap_max_m": float(np.abs(gap[both, 0] - gap[both, 1]).max()),
-        "double_support_gap_rms_m": float(np.sqrt(np.mean((gap[both, 0] - gap[both, 1]) ** 2))),
-        "stance_floor_residual_rms_m": float(np.sqrt(np.mean((gap[kin.stance] + STANCE_SINKAGE_M) ** 2))),
+        "double_support_gap_max_m": float(np.abs(low[both, 0] - low[both, 1]).max()),
+        "double_support_gap_rms_m": float(np.sqrt(np.mean((low[both, 0] - low[both, 1]) ** 2))),
+        "stance_floor_residual_rms_m": float(np.sqrt(np.mean((low[kin.stance] + STANCE_SINKAGE_M) ** 2))),
         "swing_clearance_min_m": float(low[~kin.stance].min()),
         "belt_speed_m_per_s": belt,
         "stride_length_m": stride,
