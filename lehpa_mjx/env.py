@@ -115,7 +115,9 @@ class EnvConfig:
     scale_observations: bool = False  # True: obs / observation_scale (fixed, not running)
     oracle_lookahead_s: float = 0.04  # oracle_policy: human angle this far ahead (filter lag + hold)
     # True: info["hei_substeps"] (substeps_per_step, 11) holds the HEI of every
-    # substep, for figures of forces that vary within a step (evaluation only).
+    # substep and info["grf_substeps"] (substeps_per_step, 2) each exo foot's
+    # vertical ground force (right, left; N), for figures and oscillation measures
+    # of forces that vary within a step (evaluation only).
     record_substep_hei: bool = False
 
     def __post_init__(self):
@@ -290,7 +292,9 @@ class ExoEnv(brax_base.Env):
         metrics.update(self._state_metrics(phys, hei, gap))
         info = {"truncation": zero, "hei_sq_mean": hei ** 2}
         if self.config.record_substep_hei:  # the same pytree as `step`'s
-            info["hei_substeps"] = jnp.broadcast_to(hei, (self.config.substeps_per_step, hei.shape[0]))
+            n = self.config.substeps_per_step
+            info["hei_substeps"] = jnp.broadcast_to(hei, (n, hei.shape[0]))
+            info["grf_substeps"] = jnp.zeros((n, 2), jnp.float32)
         return brax_base.State(
             pipeline_state=pipeline, obs=self._observation(phys, hei), reward=zero, done=zero,
             metrics=metrics, info=info)
@@ -318,12 +322,12 @@ class ExoEnv(brax_base.Env):
             phys, info = model.substep(phys, torque)
             max_torque = jnp.maximum(max_torque, jnp.max(jnp.abs(torque)))
             hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
-            recorded = info.hei if cfg.record_substep_hei else None
+            recorded = (info.hei, model.foot_totals(info.contact_normal_n)) if cfg.record_substep_hei else None
             return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei ** 2), recorded
 
         n_hei = len(constants.HEI_COMPONENTS)
         carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(n_hei), jnp.zeros(n_hei))
-        (phys, filtered, max_torque, hei_sum, hei_sq_sum), hei_substeps = jax.lax.scan(
+        (phys, filtered, max_torque, hei_sum, hei_sq_sum), recorded = jax.lax.scan(
             substep, carry0, None, length=cfg.substeps_per_step)
 
         hei, gap = self.model.hei_and_back_gap(phys)
@@ -348,7 +352,8 @@ class ExoEnv(brax_base.Env):
         # Mean over the 2 kHz substeps of HEI^2: the RMS of Eq. (6) without aliasing.
         info["hei_sq_mean"] = jnp.where(finite, hei_sq_sum / cfg.substeps_per_step, 0.0)
         if cfg.record_substep_hei:
-            info["hei_substeps"] = jnp.where(finite, hei_substeps, 0.0)
+            info["hei_substeps"] = jnp.where(finite, recorded[0], 0.0)
+            info["grf_substeps"] = jnp.where(finite, recorded[1], 0.0)
         return state.replace(
             pipeline_state=EnvPipelineState(physics=phys, filtered_target=filtered, step=steps),
             obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)

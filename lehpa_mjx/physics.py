@@ -304,6 +304,12 @@ class CoupledModel:
         friction_damping = jnp.where(in_contact & ~slipping, damping, 0.0)
         return GroundForces(normal, friction, new_anchor, jnp.where(pushing, normal_damping, 0.0), friction_damping)
 
+    def foot_totals(self, point_forces):
+        """Each exo foot's total of a per-contact-point force (..., n_contact) -> (..., 2):
+        right, left (numpy or jnp)."""
+        per_foot = self.n_contact // 2
+        return (point_forces.reshape(point_forces.shape[:-1] + (2, per_foot))).sum(-1)
+
     def knee_stop_torque(self, qpos, qvel):
         """One-sided knee stops: (torque (2,), d(torque)/d(rate) (2,) >= 0), zero until contact."""
         past = jnp.maximum(constants.EXO_KNEE_STOP_RAD - qpos[self.knee_dofs], 0.0)

@@ -17,6 +17,8 @@ and figures:
     maximum of the 11 HEI components and the vertical GRF peaks;
   * the geometric check: with the reference joint angles, the two feet's
     lowest sole points in the data's double support (`geometry.png`).
+With `--policy DIR` (an exported policy), the oscillation measures also under the
+oracle and that policy, over the eval sweep (`controlled` in the JSON).
 Every bound of the physics-fidelity issue is in `BOUNDS`; `validation.json`
 says which hold.
 """
@@ -33,7 +35,7 @@ import mujoco
 import numpy as np
 from matplotlib.figure import Figure
 
-from lehpa_mjx import constants, gait, model as model_lib, physics
+from lehpa_mjx import constants, env as env_lib, gait, model as model_lib, physics
 
 # Bounds of the physics-fidelity issue (quantity -> limit), judged in `check_bounds`.
 BOUNDS = {
@@ -52,6 +54,9 @@ BOUNDS = {
     "double_support_fraction": 0.20,  # at least
     "horizontal_r": 0.8,
     "horizontal_peak_error": 0.30,
+    # under a controller (`--policy`: oracle and the policy, the eval sweep's window)
+    "controlled_oscillation_foot_bw": 0.03,
+    "controlled_oscillation_hei_n": 2.0,
 }
 SMOOTHING_WINDOW_S = 0.02  # moving mean for the oscillation residual
 TOUCHDOWN_WINDOW_S = 0.03  # after each touchdown, for the largest single-substep jump
@@ -109,8 +114,7 @@ def last_cycle(x, period_s: float, dt: float, cycles: int):
 
 def per_foot_bw(model: physics.CoupledModel, point_forces):
     """Each foot's total of a per-contact-point force, over the pair's weight: (..., 2)."""
-    per_foot = model.n_contact // 2
-    return np.stack([point_forces[..., :per_foot].sum(-1), point_forces[..., per_foot:].sum(-1)], -1) / model.weight_n
+    return model.foot_totals(np.asarray(point_forces)) / model.weight_n
 
 
 def simulated_forces(model: physics.CoupledModel, info, period_s: float, cycles: int) -> FootForces:
@@ -243,6 +247,30 @@ def substep_signals(model, infos, periods_s, cycles: int) -> dict:
     return out
 
 
+def controlled_oscillation(policy_spec: str, cycles: int = 2,
+                           speeds_kmh=constants.EVAL_SPEEDS_KMH) -> dict:
+    """The oscillation measures under the oracle and an exported policy (and passive
+    mode, from the same starts), per substep over the eval sweep's measurement window
+    at every speed: {controller: {"oscillation_foot_bw": [...], "oscillation_hei": [...]}}."""
+    from lehpa_mjx.eval import __main__ as eval_cli, protocol
+
+    policy_fn, identity, env_dict = eval_cli.load_policy(policy_spec)
+    result = protocol.run_sweep(policy_fn, env_lib.EnvConfig.from_dict(env_dict), tuple(speeds_kmh), cycles)
+    substeps = result.hei.shape[2] // result.measured.shape[1]
+    weight_n = physics.CoupledModel().weight_n
+    out = {"policy": identity, "speeds_kmh": list(speeds_kmh)}
+    for k, name in enumerate(result.controllers):
+        rows = []
+        for i in range(len(speeds_kmh)):
+            window = np.repeat(result.measured[i], substeps)
+            dt = constants.PHYSICS_DT_S
+            rows.append({"foot_bw": oscillation(result.grf_n[k, i][window] / weight_n, dt).tolist(),
+                         "hei": dict(zip(constants.HEI_COMPONENTS,
+                                         oscillation(result.hei[k, i][window], dt).tolist()))})
+        out[name] = {"oscillation": rows, "terminated": result.terminated[k].tolist()}
+    return out
+
+
 def dt_table(coarse: list, fine: list) -> list:
     """Relative change, fine (dt / 2) against coarse, of each speed's HEI RMS, HEI max
     and GRF peaks; and the oscillation measure at both steps (a numerical artefact
@@ -320,6 +348,10 @@ def check_bounds(report: dict) -> dict:
         "horizontal_r": min(f["horizontal_r"] for f in feet),
         "horizontal_peak_error": max(abs(v) for f in feet for v in f["horizontal_peak_error"].values()),
     }
+    if "controlled" in report:  # the worst of the oracle and the policy
+        rows = [r for name in ("oracle", "policy") for r in report["controlled"][name]["oscillation"]]
+        values["controlled_oscillation_foot_bw"] = max(max(r["foot_bw"]) for r in rows)
+        values["controlled_oscillation_hei_n"] = max(max(r["hei"].values()) for r in rows)
     at_least = {"vertical_r", "double_support_fraction", "horizontal_r"}
     return {k: {"value": float(v), "limit": BOUNDS[k],
                 "holds": bool(v >= BOUNDS[k] if k in at_least else v <= BOUNDS[k])}
@@ -401,7 +433,8 @@ def plot_geometry(path, wearer=model_lib.Wearer()):
 
 
 # --- the whole validation -----------------------------------------------------------
-def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=model_lib.Wearer()) -> dict:
+def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=model_lib.Wearer(),
+        policy_spec: str = "") -> dict:
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.time()
@@ -428,6 +461,8 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
         "dt_halving": dt_table(substeps, substep_signals(fine, infos_fine, periods[1:], cycles)),
         "geometry": geometry_check(wearer),
     }
+    if policy_spec:
+        report["controlled"] = controlled_oscillation(policy_spec, speeds_kmh=speeds_kmh)
     report["bounds"] = check_bounds(report)
     report["wall_clock_s"] = time.time() - start
     report["device"] = jax.devices()[0].device_kind
@@ -443,8 +478,10 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=pathlib.Path, required=True)
     parser.add_argument("--cycles", type=int, default=4, help="gait cycles per run; the last is measured")
+    parser.add_argument("--policy", default="", help="an exported policy dir: also measure the oscillation "
+                                                     "under it and the oracle (the eval sweep)")
     args = parser.parse_args(argv)
-    report = run(args.out, args.cycles)
+    report = run(args.out, args.cycles, policy_spec=args.policy)
     for name, b in report["bounds"].items():
         print(f"{name:30s} {b['value']:9.4f}  limit {b['limit']:6.3f}  {'ok' if b['holds'] else 'MISSED'}")
     print(f"wrote {args.out}/validation.json and figures ({report['wall_clock_s']:.0f} s)")

@@ -7,9 +7,10 @@ the physics moves this number: re-evaluate, or retrain, and record it again."""
 
 import json
 
+import numpy as np
 import pytest
 
-from lehpa_mjx import constants, env as env_lib
+from lehpa_mjx import constants, env as env_lib, physics
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.eval import metrics, protocol
 
@@ -26,3 +27,12 @@ def test_committed_best_policy_reproduces_its_recorded_lambda():
     assert here["all_speeds_completed"]
     assert here["global_ratio"] == pytest.approx(recorded["global_ratio"], abs=REPRODUCE_TOLERANCE)
     assert here["global_ratio"] <= 0.45  # issue 6's goal
+    # Newton over whole cycles: the per-substep vertical GRF of the two feet averages
+    # to the pair's weight under every controller at every speed (its window is whole
+    # cycles to within one 40 ms step).
+    weight_n = physics.CoupledModel().weight_n
+    substeps = result.grf_n.shape[2] // result.measured.shape[1]
+    for i in range(len(result.speeds_kmh)):
+        window = np.repeat(result.measured[i], substeps)
+        mean_total = result.grf_n[:, i][:, window].sum(-1).mean(-1)  # (controllers,)
+        np.testing.assert_allclose(mean_total / weight_n, 1.0, atol=0.03)

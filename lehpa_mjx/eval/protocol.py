@@ -14,7 +14,7 @@ runs beside them in the same program.
 """
 
 import dataclasses
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +34,7 @@ class SweepResult:
     phase: np.ndarray  # (n_speeds, n_steps) gait phase at each policy step's end
     measured: np.ndarray  # (n_speeds, n_steps) bool: step inside the measurement window
     hei: np.ndarray  # (n_controllers, n_speeds, n_steps * substeps, 11) HEI at every 2 kHz substep
+    grf_n: np.ndarray  # (n_controllers, n_speeds, n_steps * substeps, 2) vertical GRF, right and left exo foot
     substep_phase: np.ndarray  # (n_speeds, n_steps * substeps) gait phase at each substep's start
     exo_angles: np.ndarray  # (n_controllers, n_speeds, n_steps, 4) ACTION_JOINTS, rad
     human_angles: np.ndarray  # (n_speeds, n_steps, 4)
@@ -65,16 +66,29 @@ def _plan(speeds_kmh, cycles: int, warmup_cycles: int, dt: float, stride_length_
     return _Plan(periods, n_steps, measured, step_index[None] <= stop[:, None])
 
 
-def _rollout(env, action_fn, state, n_steps: int):
-    """Per policy step: HEI mean square over its substeps, HEI at its end, termination,
-    exo and human angles of the powered joints, time."""
+class _StepRecord(NamedTuple):
+    """One policy step of a rollout (a leading step axis after the scan)."""
+
+    hei_sq_mean: jax.Array  # (11,) mean over the step's substeps of HEI^2
+    hei: jax.Array  # (substeps, 11) every substep's HEI if recorded, else (11,) at the step's end
+    grf_n: jax.Array  # (substeps, 2) every substep's vertical GRF per foot if recorded, else (0,)
+    termination: jax.Array  # ()
+    exo_angles: jax.Array  # (4,) ACTION_JOINTS
+    human_angles: jax.Array  # (4,)
+    time_s: jax.Array  # ()
+
+
+def _rollout(env, action_fn, state, n_steps: int) -> _StepRecord:
     def body(s, _):
         s = env.step(s, action_fn(s))
-        joints = s.pipeline_state.physics.exo_qpos[env.joint_dof]
-        human = env.model.human_angles(s.pipeline_state.physics)[env_lib.HUMAN_ANGLE_INDEX]
-        hei = s.info["hei_substeps"] if "hei_substeps" in s.info else s.obs[-len(constants.HEI_COMPONENTS):]
-        return s, (s.info["hei_sq_mean"], hei, s.metrics["termination"], joints, human,
-                   s.pipeline_state.physics.time_s)
+        phys = s.pipeline_state.physics
+        recorded = "hei_substeps" in s.info
+        return s, _StepRecord(
+            s.info["hei_sq_mean"],
+            s.info["hei_substeps"] if recorded else s.obs[-len(constants.HEI_COMPONENTS):],
+            s.info["grf_substeps"] if recorded else jnp.zeros((0,)),
+            s.metrics["termination"], phys.exo_qpos[env.joint_dof],
+            env.model.human_angles(phys)[env_lib.HUMAN_ANGLE_INDEX], phys.time_s)
     return jax.lax.scan(body, state, None, length=n_steps)[1]
 
 
@@ -125,17 +139,19 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
                                                   plan.n_steps))(_start_states(passive_env, plan))
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out)
 
-    hei_sq, hei, term, joints, human, time_s = jax.tree.map(np.asarray, sweep())
-    rms = _rms_in_window(hei_sq, plan.measured)
-    terminated = ((term > 0) & plan.alive_window[None]).any(axis=2)
-    phase = (time_s[0] / plan.periods[:, None]) % 1.0
-    substeps = hei.shape[3]  # (controller, speed, step, substep, 11)
-    step_start = time_s[0] - pd_env.dt  # time at the start of each policy step
+    out = jax.tree.map(np.asarray, sweep())
+    rms = _rms_in_window(out.hei_sq_mean, plan.measured)
+    terminated = ((out.termination > 0) & plan.alive_window[None]).any(axis=2)
+    time_s = out.time_s[0]
+    phase = (time_s / plan.periods[:, None]) % 1.0
+    substeps = out.hei.shape[3]  # (controller, speed, step, substep, 11)
+    step_start = time_s - pd_env.dt  # time at the start of each policy step
     substep_time = step_start[..., None] + pd_env.model.dt * np.arange(substeps)
     substep_phase = (substep_time / plan.periods[:, None, None]).reshape(len(plan.periods), -1) % 1.0
-    hei = hei.reshape(hei.shape[0], hei.shape[1], -1, hei.shape[-1])
+    per_substep = lambda x: x.reshape(x.shape[0], x.shape[1], -1, x.shape[-1])
     return SweepResult(tuple(names), tuple(speeds_kmh), rms, terminated, phase, plan.measured,
-                       hei, substep_phase, joints, human[0], cycles)
+                       per_substep(out.hei), per_substep(out.grf_n), substep_phase, out.exo_angles,
+                       out.human_angles[0], cycles)
 
 
 def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
@@ -152,9 +168,9 @@ def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = en
     def sweep(params):
         def one_speed(state):
             return _rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)
-        hei_sq, _, term, _, _, _ = jax.vmap(one_speed)(_start_states(pd_env, plan))
-        terminated = jnp.any((term > 0) & plan.alive_window, axis=-1)
-        return _rms_in_window(hei_sq, plan.measured), terminated
+        out = jax.vmap(one_speed)(_start_states(pd_env, plan))
+        terminated = jnp.any((out.termination > 0) & plan.alive_window, axis=-1)
+        return _rms_in_window(out.hei_sq_mean, plan.measured), terminated
 
     return sweep
 
