@@ -1,6 +1,7 @@
 """Policy export: the trained actor and its observation normaliser, out of the training stack.
 
   python -m lehpa_mjx.export RUN_OR_CHECKPOINT_DIR --out DIR [--step N] [--config PATH]
+  python -m lehpa_mjx.export --rehash DIR [DIR ...]
   python -m lehpa_mjx.export --bench DIR [--n 2000] [--results-dir experiments/results]
 
 SOURCE is a run directory (its `policy/`, else its latest checkpoint; with --step
@@ -19,19 +20,26 @@ DIR receives:
   policy.json  the manifest (`build_manifest`): format_version, tensors (name,
                shape, offset and size in float32 elements), layers and activations,
                action_scale (rad), action_joints, observations (name, unit), SHA-256
-               of policy.bin and policy.jax, the training config, source, versions.
+               of policy.bin and policy.jax, the training config, source, versions,
+               and field_sha256: the SHA-256 of every other field, which every
+               loader checks (an edited field is refused, naming it).
   policy.jax   the jit-compiled obs (b, 25) -> action (b, 4) function, `jax.export`
                serialised, batch-size polymorphic, parameters baked in as constants.
 
 Readers: `load_flat(DIR)` (numpy only, `lehpa_mjx.policy_numpy`, one copyable
-file) and `load_jax(DIR)`. `--bench DIR` times single-observation inference of
-both and writes experiments/results/export_latency_<cpu>.json.
+file), `load_jnp(DIR)` (policy.bin in jnp, what lehpa_mjx.eval runs) and
+`load_jax(DIR)` (policy.jax; policy.bin where this jax is older than the one that
+wrote policy.jax and cannot read it). `--rehash DIR` adds field_sha256 to an export
+of format_version 1 after checking that its policy.bin and training config give
+every other field. `--bench DIR` times single-observation inference of the numpy
+and jax readers and writes experiments/results/export_latency_<cpu>.json.
 """
 
 import argparse
 import dataclasses
 import datetime
 import json
+import math
 import os
 import pathlib
 import platform
@@ -212,6 +220,28 @@ def _layer_names(params: Mapping[str, Any]) -> list[str]:
     return hidden + ["out"]
 
 
+def policy_layout(td3_config: td3_train.TD3Config,
+                  env_config: Optional[Mapping[str, Any]] = None):
+    """([(tensor name, shape)] in BIN_ORDER, layers, action_scale_rad) that a training config
+    gives: everything of the policy but the numbers in policy.bin."""
+    env_config = dict(env_config or {})
+    widths = [len(constants.OBSERVATION_NAMES), *td3_config.actor_hidden,
+              len(constants.ACTION_JOINTS)]
+    names = [f"hidden_{i}" for i in range(len(td3_config.actor_hidden))] + ["out"]
+    shapes = [("obs_mean", (widths[0],)), ("obs_std", (widths[0],)), ("obs_clip", (1,))]
+    layers = []
+    for i, name in enumerate(names):
+        shapes += [(f"{name}/kernel", (widths[i], widths[i + 1])), (f"{name}/bias", (widths[i + 1],))]
+        layers.append({"name": name, "kernel": f"{name}/kernel", "bias": f"{name}/bias",
+                       "in": widths[i], "out": widths[i + 1],
+                       "activation": "tanh" if name == "out" else "relu"})
+    # Network output times td3.action_scale is the env's action; with normalized_actions
+    # the env multiplies that by pi/10 (env.py), so the exported action is in rad.
+    action_scale = td3_config.action_scale * (
+        constants.ACTION_SCALE_RAD if env_config.get("normalized_actions", False) else 1.0)
+    return shapes, layers, float(action_scale)
+
+
 def flatten_policy(actor_params, normalizer, td3_config: td3_train.TD3Config,
                    env_config: Optional[Mapping[str, Any]] = None):
     """(tensors [(name, float32 array)] in BIN_ORDER, layers, action_scale_rad).
@@ -253,30 +283,26 @@ def flatten_policy(actor_params, normalizer, td3_config: td3_train.TD3Config,
         mean, std, clip = np.zeros(obs_size), env_lib.observation_scale(delta), NO_CLIP
     else:
         mean, std, clip = np.zeros(obs_size), np.ones(obs_size), NO_CLIP
-    # Network output times td3.action_scale is the env's action; with normalized_actions
-    # the env multiplies that by pi/10 (env.py), so the exported action is in rad.
-    action_scale = td3_config.action_scale * (
-        constants.ACTION_SCALE_RAD if env_config.get("normalized_actions", False) else 1.0)
+    shapes, layers, action_scale = policy_layout(td3_config, env_config)
 
     f32 = lambda x: np.ascontiguousarray(np.asarray(x, np.float32))  # noqa: E731
-    tensors = [("obs_mean", f32(mean)), ("obs_std", f32(std)), ("obs_clip", f32(clip))]
-    layers = []
-    for i, name in enumerate(names):
+    tensors = [("obs_mean", f32(mean)), ("obs_std", f32(std)), ("obs_clip", f32(clip))]  # (1,)
+    for name in names:
         tensors += [(f"{name}/kernel", f32(params[name]["kernel"])),
                     (f"{name}/bias", f32(params[name]["bias"]))]
-        layers.append({"name": name, "kernel": f"{name}/kernel", "bias": f"{name}/bias",
-                       "in": int(np.shape(params[name]["kernel"])[0]), "out": int(widths[i]),
-                       "activation": "tanh" if name == "out" else "relu"})
-    for name, value in tensors:
+    for (name, value), (_, shape) in zip(tensors, shapes, strict=True):
+        if value.shape != shape:
+            raise ValueError(f"{name} has shape {value.shape}, the config gives {shape}")
         if not np.all(np.isfinite(value)):
             raise ValueError(f"non-finite values in {name}: refusing to export")
-    return tensors, layers, float(action_scale)
+    return tensors, layers, action_scale
 
 
 def _policy_fn(tensors: Mapping[str, np.ndarray], layers, action_scale: float):
     """obs (b, 25) -> action (b, 4) in jnp, the constants closed over (baked in)."""
     consts = {k: jnp.asarray(v) for k, v in tensors.items()}
-    activations = {"relu": jax.nn.relu, "tanh": jnp.tanh}
+    activations = {"relu": jax.nn.relu, "tanh": jnp.tanh, "linear": lambda x: x}
+    assert set(activations) == set(policy_numpy.ACTIVATIONS)  # the numpy loader's names
 
     def policy(obs):
         x = jnp.clip((obs - consts["obs_mean"]) / consts["obs_std"],
@@ -308,13 +334,14 @@ def serialize_jax(tensors, layers, action_scale: float,
 def build_manifest(tensors, layers, action_scale: float, *, bin_sha256: str,
                    jax_sha256: str, training_config, td3_config=None, source=None,
                    platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
-    """policy.json: everything a reader needs besides the numbers in policy.bin."""
+    """policy.json: everything a reader needs besides the numbers in policy.bin; its last
+    field, field_sha256, hashes every other one (policy_numpy.check_field_hashes)."""
     entries, offset = [], 0
     for name, value in tensors:
         entries.append({"name": name, "shape": list(value.shape), "offset": offset,
                         "size": int(value.size)})
         offset += int(value.size)
-    return {
+    manifest = {
         "format": "lehpa_mjx.policy",
         "format_version": FORMAT_VERSION,
         "bin_file": BIN_NAME,
@@ -350,6 +377,8 @@ def build_manifest(tensors, layers, action_scale: float, *, bin_sha256: str,
         "versions": {"jax": jax.__version__, "numpy": np.__version__,
                      "python": platform.python_version()},
     }
+    manifest[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(manifest)
+    return manifest
 
 
 def export_params(out_dir, actor_params, normalizer, td3_config: td3_train.TD3Config, *,
@@ -396,13 +425,16 @@ def export(source, out_dir, *, step: Optional[int] = None, config_path=None,
 
 # --- reading policy.jax ------------------------------------------------------------------------
 class JaxPolicy:
-    """`policy(obs) -> action` of a deserialised policy.jax; (25,) or (n, 25) float32."""
+    """`policy(obs) -> action` of policy.jax, or of policy.bin where this jax cannot read
+    policy.jax (load_jax); (25,) or (n, 25) float32."""
 
-    def __init__(self, exported: jax.export.Exported):
-        self.exported = exported
-        self.call = jax.jit(exported.call)  # (b, 25) -> (b, 4)
-        self.observation_size = exported.in_avals[0].shape[-1]
-        self.device = _device_for(exported.platforms)
+    def __init__(self, call, observation_size: int, device: jax.Device, source: pathlib.Path,
+                 exported: Optional[jax.export.Exported] = None):
+        self.call = call  # jitted (b, 25) -> (b, 4)
+        self.observation_size = observation_size
+        self.device = device
+        self.source = source  # the file the policy runs from: policy.jax or policy.bin
+        self.exported = exported  # None when running from policy.bin
 
     def __call__(self, obs) -> jax.Array:
         x = np.asarray(obs, np.float32)
@@ -425,19 +457,43 @@ def _device_for(platforms: Sequence[str]) -> jax.Device:
                        f"(re-export with --platform)")
 
 
-def load_jax(directory) -> JaxPolicy:
-    """The policy.jax of an exported directory, its hash checked against policy.json."""
+def _first_line(err: BaseException) -> str:
+    return (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+
+
+def load_jax(directory, fallback: bool = True) -> JaxPolicy:
+    """The policy.jax of an exported directory, its hash checked against policy.json.
+
+    jax.export artefacts load on the same or a newer jax, not always on an older one
+    (jax 0.11 writes StableHLO 1.18, which jax 0.10 cannot read). Then, with `fallback`,
+    the same policy runs from policy.bin (one line on stderr says so); else PolicyFileError.
+    """
     directory = pathlib.Path(directory)
     manifest = policy_numpy.read_manifest(directory)
-    path = directory / manifest.get("jax_file", JAX_NAME)
+    path = directory / manifest["jax_file"]
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found (named by {directory / MANIFEST_NAME})")
     actual = sha256_file(path)
-    if actual != manifest.get("jax_sha256"):
+    if actual != manifest["jax_sha256"]:
         raise PolicyFileError(f"{path} fails its integrity check (truncated or altered?): SHA-256 "
                               f"is {actual}, {directory / MANIFEST_NAME} expects "
-                              f"{manifest.get('jax_sha256')}")
-    return JaxPolicy(jax.export.deserialize(bytearray(path.read_bytes())))
+                              f"{manifest['jax_sha256']}")
+    device = _device_for(manifest["jax_platforms"])
+    try:
+        exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        exported.mlir_module()  # reads the StableHLO: a newer jax's fails here, not mid-rollout
+    except Exception as err:  # noqa: BLE001 (any reason this jax cannot read it)
+        message = (f"{path} (jax {manifest['versions'].get('jax')}) cannot be read by jax "
+                   f"{jax.__version__}: {_first_line(err)}")
+        if not fallback:
+            raise PolicyFileError(message) from err
+        bin_path = directory / manifest["bin_file"]
+        print(f"warning: {message}; running {bin_path} instead (the same policy, from its flat "
+              f"parameters)", file=sys.stderr, flush=True)
+        fn, _ = load_jnp(directory)
+        return JaxPolicy(jax.jit(fn), manifest["observation_size"], device, bin_path)
+    return JaxPolicy(jax.jit(exported.call), exported.in_avals[0].shape[-1], device, path,
+                     exported)
 
 
 def load_jnp(directory):
@@ -446,6 +502,85 @@ def load_jnp(directory):
     manifest = policy_numpy.read_manifest(directory)
     tensors = policy_numpy.load_tensors(directory, manifest)
     return _policy_fn(tensors, manifest["layers"], float(manifest["action_scale"])), manifest
+
+
+def _first_difference(a, b, where: str):
+    """(path, a's value, b's value) of the first place two JSON values differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            if a.get(key) != b.get(key):
+                return _first_difference(a.get(key), b.get(key), f"{where}.{key}")
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            if x != y:
+                return _first_difference(x, y, f"{where}[{i}]")
+    return where, a, b
+
+
+# --- adding field_sha256 to an earlier export -----------------------------------------------
+def rehash(directory) -> dict:
+    """Adds field_sha256 to the policy.json of an export written before format_version 2.
+
+    Only where the files alone give the policy: policy.bin and policy.jax must match their
+    recorded SHA-256, and every policy field (tensor layout, layers, activations, action
+    scale, observations, ...) must be what build_manifest writes for policy.bin and the
+    manifest's own training config. policy.bin and policy.jax are left as they are, so the
+    actions do not change; created_utc and versions keep naming the export that wrote them.
+    Rerunnable: an already hashed manifest is checked the same way and rewritten unchanged.
+    """
+    directory = pathlib.Path(directory)
+    path = directory / MANIFEST_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: not an exported policy directory")
+    try:
+        old = json.loads(path.read_text())
+    except ValueError as err:
+        raise PolicyFileError(f"{path} is not valid JSON: {err}") from err
+    if not isinstance(old, dict) or old.get("format_version") not in (
+            *policy_numpy.UNHASHED_FORMAT_VERSIONS, FORMAT_VERSION):
+        raise PolicyFileError(f"{path}: not a lehpa_mjx policy manifest of format_version "
+                              f"{[*policy_numpy.UNHASHED_FORMAT_VERSIONS, FORMAT_VERSION]}")
+    if policy_numpy.HASH_FIELD in old:
+        policy_numpy.check_field_hashes(old, path)
+    files = {}
+    for field, name_field in (("sha256", "bin_file"), ("jax_sha256", "jax_file")):
+        file = directory / str(old.get(name_field))
+        if not file.is_file() or sha256_file(file) != old.get(field):
+            raise PolicyFileError(f"{file} is missing or fails its {field} in {path}: "
+                                  f"not rehashing; re-export the policy from its run")
+        files[field] = file
+    if not isinstance(old.get("training_config"), dict):
+        raise PolicyFileError(f"{path}: field 'training_config' is missing: the files alone do "
+                              f"not give the layers and action scale; re-export the policy")
+    td3_config, env_config = learner_config(old["training_config"], old.get("td3_config"))
+    shapes, layers, action_scale = policy_layout(td3_config, env_config)
+    flat = np.fromfile(files["sha256"], dtype=policy_numpy.DTYPE)
+    sizes = [math.prod(shape) for _, shape in shapes]
+    if flat.size != sum(sizes):
+        raise PolicyFileError(f"{files['sha256']} holds {flat.size} float32 values; the training "
+                              f"config's actor gives {sum(sizes)}: not rehashing")
+    offsets = np.cumsum([0, *sizes])
+    tensors = [(name, flat[a:b].reshape(shape))
+               for (name, shape), a, b in zip(shapes, offsets[:-1], offsets[1:])]
+    new = build_manifest(tensors, layers, action_scale, bin_sha256=old["sha256"],
+                         jax_sha256=old["jax_sha256"], training_config=old["training_config"],
+                         td3_config=old.get("td3_config"), source=old.get("source"),
+                         platforms=old.get("jax_platforms", DEFAULT_PLATFORMS))
+    new.update(created_utc=old.get("created_utc"), versions=old.get("versions"))
+    for field in sorted(set(old) | set(new)):
+        if field in ("format_version", policy_numpy.HASH_FIELD):
+            continue
+        if old.get(field) != new.get(field):
+            where, was, given = _first_difference(old.get(field), new.get(field), field)
+            raise PolicyFileError(
+                f"{path}: field {where!r} is {json.dumps(was)[:80]}, policy.bin and the training "
+                f"config give {json.dumps(given)[:80]}: not rehashing")
+    new[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(new)
+    policy_numpy.validate_manifest(new, path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(new, indent=2) + "\n")
+    os.replace(tmp, path)
+    return new
 
 
 # --- latency ---------------------------------------------------------------------------------
@@ -483,7 +618,8 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
     """Single-observation latency (us) of the numpy loader and of policy.jax on the CPU.
 
     numpy: `load_flat(directory)(obs)`, obs (25,). jax: the deserialised function's
-    `.call`, jitted, on a (1, 25) numpy obs, `.block_until_ready()`. Observations
+    `.call`, jitted, on a (1, 25) numpy obs, `.block_until_ready()` (policy.bin's jnp
+    function where this jax cannot read policy.jax: `jax_source` says which). Observations
     are drawn around the normaliser's mean, one per call.
     """
     if n < 1:
@@ -494,10 +630,10 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
     rng = np.random.default_rng(0)
     obs = (flat.obs_mean + flat.obs_std * rng.standard_normal((n, flat.observation_size))
            ).astype(np.float32)
-    if "cpu" not in jax_policy.exported.platforms:
+    if "cpu" not in flat.manifest["jax_platforms"]:
         raise ValueError(f"{directory / JAX_NAME} is not exported for the CPU "
-                         f"({jax_policy.exported.platforms})")
-    call = jax.jit(jax_policy.exported.call)
+                         f"({flat.manifest['jax_platforms']})")
+    call = jax_policy.call
     numpy_us = _timings_us(flat, list(obs), warmup)
     with jax.default_device(jax.devices("cpu")[0]):
         jax_us = _timings_us(lambda x: call(x).block_until_ready(), [o[None] for o in obs], warmup)
@@ -516,6 +652,7 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
         "parameters": int(params),
         "numpy_loader": numpy_us,
         "jax_export": jax_us,
+        "jax_source": jax_policy.source.name,
         "numpy_matches_jax_1e-6": ok,
         "budget_us": constants.POLICY_DT_S * 1e6,
         "versions": {"jax": jax.__version__, "numpy": np.__version__,
@@ -548,14 +685,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--config", type=pathlib.Path, help="training config.json (default: found)")
     parser.add_argument("--platform", action="append", dest="platforms",
                         help="policy.jax platform (repeatable; default cpu)")
+    parser.add_argument("--rehash", type=pathlib.Path, nargs="+", metavar="DIR",
+                        help="add field_sha256 to exports written before format_version 2 "
+                             "(checked against their policy.bin and training config)")
     parser.add_argument("--bench", type=pathlib.Path, metavar="DIR",
                         help="time single-observation inference of an exported DIR")
     parser.add_argument("--n", type=int, default=2000, help="timed calls per loader (--bench)")
     parser.add_argument("--results-dir", type=pathlib.Path, default=constants.RESULTS_DIR,
                         help="where --bench writes export_latency_<cpu>.json")
     args = parser.parse_args(argv)
-    if args.source is None and args.bench is None:
-        parser.error("give SOURCE --out DIR to export, or --bench DIR")
+    if args.source is None and args.bench is None and args.rehash is None:
+        parser.error("give SOURCE --out DIR to export, --rehash DIR or --bench DIR")
+    for directory in args.rehash or ():
+        try:
+            manifest = rehash(directory)
+        except (FileNotFoundError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(f"rehashed {directory / MANIFEST_NAME}: {len(manifest[policy_numpy.HASH_FIELD])} "
+              f"fields hashed; {BIN_NAME} and {JAX_NAME} unchanged")
     if args.source is not None:
         if args.out is None:
             parser.error("SOURCE needs --out DIR")

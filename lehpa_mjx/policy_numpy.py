@@ -6,7 +6,7 @@ copied into the exoskeleton's controller. Written by `lehpa_mjx.export`.
 policy.bin: one flat little-endian float32 array. policy.json (the manifest)
 names each tensor with its shape and offset (in float32 elements, C order),
 the layer order with activations, the action scale, the observation and action
-order, and the SHA-256 of policy.bin. The forward pass (format_version 1):
+order, and the SHA-256 of policy.bin. The forward pass (format_version 2):
 
     x = clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip)   # (n, 25)
     for each layer: x = activation(x @ kernel + bias)           # kernel (in, out)
@@ -14,18 +14,28 @@ order, and the SHA-256 of policy.bin. The forward pass (format_version 1):
 
     policy = load_flat("exported/")
     action = policy(obs)  # obs (25,) or (n, 25) -> (4,) or (n, 4) float32
+
+Every field of policy.json is covered by `field_sha256` (the SHA-256 of each
+field's canonical JSON) and validated before use, so an edited action scale,
+layer list or normaliser, or a manifest of the wrong shape, is refused with an
+error naming the file and the field. The hashes catch edits and corruption, not
+a forger: there is no secret key.
 """
 
 import hashlib
 import json
+import math
 import pathlib
+import re
 
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: field_sha256 added; 1 had none
 SUPPORTED_FORMAT_VERSIONS = (FORMAT_VERSION,)
+UNHASHED_FORMAT_VERSIONS = (1,)  # readable after `python -m lehpa_mjx.export --rehash DIR`
 BIN_NAME = "policy.bin"
 MANIFEST_NAME = "policy.json"
+HASH_FIELD = "field_sha256"
 DTYPE = np.dtype("<f4")  # little-endian float32
 
 
@@ -53,8 +63,39 @@ def sha256_file(path) -> str:
     return digest.hexdigest()
 
 
+def field_sha256(value) -> str:
+    """Hex SHA-256 of a manifest field's canonical JSON (sorted keys, no spaces, ASCII)."""
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+                      allow_nan=False)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def field_hashes(manifest: dict) -> dict:
+    """{field: field_sha256(value)} for every field of a manifest but `field_sha256` itself."""
+    return {k: field_sha256(v) for k, v in manifest.items() if k != HASH_FIELD}
+
+
+def check_field_hashes(manifest: dict, path) -> None:
+    """PolicyFileError naming the first field added, removed or changed since export."""
+    recorded = manifest.get(HASH_FIELD)
+    if not isinstance(recorded, dict):
+        raise PolicyFileError(f"{path}: field {HASH_FIELD!r} is missing or not an object: "
+                              f"cannot verify the manifest; re-export the policy")
+    actual = field_hashes(manifest)
+    for name in sorted(set(recorded) - set(actual)):
+        raise PolicyFileError(f"{path}: field {name!r} was removed after export "
+                              f"({HASH_FIELD} lists it); re-export the policy")
+    for name in sorted(set(actual) - set(recorded)):
+        raise PolicyFileError(f"{path}: field {name!r} was added after export "
+                              f"(not in {HASH_FIELD}); re-export the policy")
+    for name in sorted(actual):
+        if actual[name] != recorded[name]:
+            raise PolicyFileError(f"{path}: field {name!r} was changed after export (its SHA-256 "
+                                  f"differs from {HASH_FIELD}); re-export the policy")
+
+
 def read_manifest(directory) -> dict:
-    """policy.json of `directory`, its format version checked."""
+    """policy.json of `directory`: format version, field hashes and every field checked."""
     directory = pathlib.Path(directory)
     path = directory / MANIFEST_NAME
     if not directory.is_dir():
@@ -68,60 +109,196 @@ def read_manifest(directory) -> dict:
     if not isinstance(manifest, dict):
         raise PolicyFileError(f"{path} must hold a JSON object, got {type(manifest).__name__}")
     version = manifest.get("format_version")
+    if version in UNHASHED_FORMAT_VERSIONS:
+        raise PolicyFileError(
+            f"{path}: format_version {version} has no {HASH_FIELD}; run `python -m "
+            f"lehpa_mjx.export --rehash {directory}` to check it against its training config "
+            f"and add the hashes, or re-export the policy")
     if version not in SUPPORTED_FORMAT_VERSIONS:
         raise PolicyFileError(
             f"{path}: unknown format_version {version!r}; this loader reads "
             f"{list(SUPPORTED_FORMAT_VERSIONS)}")
+    check_field_hashes(manifest, path)
+    validate_manifest(manifest, path)
     return manifest
 
 
+# --- field validation ----------------------------------------------------------------
+def _fail(path, field: str, problem: str):
+    raise PolicyFileError(f"{path}: field {field!r} {problem}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return (isinstance(v, (int, float)) and not isinstance(v, bool)
+            and math.isfinite(float(v)))
+
+
+def _is_str_list(v) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+def _is_hex64(v) -> bool:
+    return isinstance(v, str) and re.fullmatch(r"[0-9a-f]{64}", v) is not None
+
+
+def _is_file_name(v) -> bool:  # a file beside policy.json, never a path out of the directory
+    return isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.-]+", v) is not None and v[0] != "."
+
+
+def _is_dict_or_none(v) -> bool:
+    return v is None or isinstance(v, dict)
+
+
+_FIELDS = {  # field: (check, what a valid value is); cross-field checks in validate_manifest
+    "format": (lambda v: v == "lehpa_mjx.policy", "'lehpa_mjx.policy'"),
+    "format_version": (lambda v: v in SUPPORTED_FORMAT_VERSIONS, "a supported version"),
+    "bin_file": (_is_file_name, "a file name beside policy.json"),
+    "dtype": (lambda v: v == "float32", "'float32'"),
+    "byte_order": (lambda v: v == "little", "'little'"),
+    "num_elements": (lambda v: _is_int(v) and v > 0, "an int > 0"),
+    "sha256": (_is_hex64, "64 lower-case hex digits"),
+    "bin_order": (lambda v: isinstance(v, str), "a string"),
+    "kernel_layout": (lambda v: isinstance(v, str), "a string"),
+    "tensors": (lambda v: isinstance(v, list) and len(v) > 0, "a non-empty list"),
+    "forward": (lambda v: isinstance(v, str), "a string"),
+    "normalizer": (lambda v: isinstance(v, dict) and set(v) == {"mean", "std", "clip"}
+                   and all(isinstance(x, str) for x in v.values()),
+                   "an object naming the tensors mean, std and clip"),
+    "layers": (lambda v: isinstance(v, list) and len(v) > 0, "a non-empty list"),
+    "activations": (_is_str_list, "a list of strings"),
+    "observation_size": (lambda v: _is_int(v) and v > 0, "an int > 0"),
+    "action_size": (lambda v: _is_int(v) and v > 0, "an int > 0"),
+    "action_scale": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+    "action_unit": (lambda v: v == "rad", "'rad'"),
+    "action_meaning": (lambda v: isinstance(v, str), "a string"),
+    "action_joints": (_is_str_list, "a list of joint names"),
+    "observations": (lambda v: isinstance(v, list) and all(
+        isinstance(o, dict) and set(o) == {"name", "unit"}
+        and all(isinstance(x, str) for x in o.values()) for o in v),
+        "a list of {name, unit} objects"),
+    "policy_dt_s": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+    "jax_file": (_is_file_name, "a file name beside policy.json"),
+    "jax_sha256": (_is_hex64, "64 lower-case hex digits"),
+    "jax_platforms": (lambda v: _is_str_list(v) and len(v) > 0, "a non-empty list of platforms"),
+    "jax_input": (lambda v: isinstance(v, dict), "an object"),
+    "training_config": (_is_dict_or_none, "an object or null"),
+    "td3_config": (_is_dict_or_none, "an object or null"),
+    "source": (_is_dict_or_none, "an object or null"),
+    "created_utc": (lambda v: isinstance(v, str), "a string"),
+    "versions": (lambda v: isinstance(v, dict), "an object"),
+    HASH_FIELD: (lambda v: isinstance(v, dict), "an object"),
+}
+
+
+def validate_manifest(manifest: dict, path=MANIFEST_NAME) -> None:
+    """PolicyFileError naming the field of the first value of the wrong type, shape or name."""
+    for name in manifest:
+        if name not in _FIELDS:
+            _fail(path, name, f"is unknown to format_version {FORMAT_VERSION}")
+    for name, (check, valid) in _FIELDS.items():
+        if name not in manifest:
+            _fail(path, name, "is missing")
+        if not check(manifest[name]):
+            _fail(path, name, f"must be {valid}, got {json.dumps(manifest[name])[:80]}")
+    shapes, end = {}, 0
+    for i, t in enumerate(manifest["tensors"]):
+        where = f"tensors[{i}]"
+        if not (isinstance(t, dict) and set(t) == {"name", "shape", "offset", "size"}):
+            _fail(path, where, "must be an object with name, shape, offset and size")
+        if not isinstance(t["name"], str) or t["name"] in shapes:
+            _fail(path, f"{where}.name", f"must be a new tensor name, got {t['name']!r}")
+        if not (isinstance(t["shape"], list) and all(_is_int(s) and s > 0 for s in t["shape"])):
+            _fail(path, f"{where}.shape", f"must be a list of ints > 0, got {t['shape']!r}")
+        if not (_is_int(t["size"]) and t["size"] == math.prod(t["shape"])):
+            _fail(path, f"{where}.size", f"must be the product of shape {t['shape']}, "
+                  f"got {t['size']!r}")
+        if t["offset"] != end:  # packed in order, no gaps or overlaps
+            _fail(path, f"{where}.offset", f"must be {end} (after the tensors before it), "
+                  f"got {t['offset']!r}")
+        shapes[t["name"]] = tuple(t["shape"])
+        end += t["size"]
+    if end != manifest["num_elements"]:
+        _fail(path, "num_elements", f"must be {end} (the tensors' sizes), "
+              f"got {manifest['num_elements']}")
+    n_obs, n_act = manifest["observation_size"], manifest["action_size"]
+    if len(manifest["observations"]) != n_obs:
+        _fail(path, "observations", f"must list observation_size = {n_obs} observations, "
+              f"got {len(manifest['observations'])}")
+    if len(manifest["action_joints"]) != n_act:
+        _fail(path, "action_joints", f"must list action_size = {n_act} joints, "
+              f"got {len(manifest['action_joints'])}")
+    expected = {"mean": (n_obs,), "std": (n_obs,), "clip": (1,)}
+    for key, shape in expected.items():
+        tensor = manifest["normalizer"][key]
+        if shapes.get(tensor) != shape:
+            _fail(path, f"normalizer.{key}", f"names tensor {tensor!r} of shape "
+                  f"{list(shapes[tensor]) if tensor in shapes else 'none (no such tensor)'}; "
+                  f"expected {list(shape)}")
+    width = n_obs
+    for i, layer in enumerate(manifest["layers"]):
+        where = f"layers[{i}]"
+        if not (isinstance(layer, dict)
+                and set(layer) == {"name", "kernel", "bias", "in", "out", "activation"}):
+            _fail(path, where, "must be an object with name, kernel, bias, in, out and activation")
+        if layer["activation"] not in ACTIVATIONS:
+            _fail(path, f"{where}.activation", f"is an unknown activation "
+                  f"{layer['activation']!r}; known: {sorted(ACTIVATIONS)}")
+        if layer["in"] != width or not (_is_int(layer["out"]) and layer["out"] > 0):
+            _fail(path, where, f"maps {layer['in']!r} -> {layer['out']!r}; its input must be "
+                  f"{width} (the {'observation' if i == 0 else 'previous layer'} size)")
+        for key, shape in (("kernel", (layer["in"], layer["out"])), ("bias", (layer["out"],))):
+            tensor = layer[key]
+            if shapes.get(tensor) != shape:
+                _fail(path, f"{where}.{key}", f"names tensor {tensor!r} of shape "
+                      f"{list(shapes[tensor]) if tensor in shapes else 'none (no such tensor)'}; "
+                      f"expected {list(shape)} (in, out)")
+        width = layer["out"]
+    if width != n_act:
+        _fail(path, "layers", f"must end in action_size = {n_act} outputs, got {width}")
+    if manifest["activations"] != [layer["activation"] for layer in manifest["layers"]]:
+        _fail(path, "activations", f"{manifest['activations']} differ from the layers' "
+              f"{[layer['activation'] for layer in manifest['layers']]}")
+
+
+# --- loading ---------------------------------------------------------------------------
 def load_tensors(directory, manifest=None) -> dict:
     """{name: float32 array} from policy.bin, after checking its SHA-256 and size."""
     directory = pathlib.Path(directory)
     manifest = read_manifest(directory) if manifest is None else manifest
-    path = directory / manifest.get("bin_file", BIN_NAME)
+    path = directory / manifest["bin_file"]
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found (named by {directory / MANIFEST_NAME})")
-    expected = manifest.get("sha256")
+    expected = manifest["sha256"]
     actual = sha256_file(path)
     if actual != expected:
         raise PolicyFileError(
             f"{path} fails its integrity check (truncated or altered?): SHA-256 is {actual}, "
             f"{directory / MANIFEST_NAME} expects {expected}")
     flat = np.fromfile(path, dtype=DTYPE)
-    if flat.size != manifest.get("num_elements"):
+    if flat.size != manifest["num_elements"]:
         raise PolicyFileError(
             f"{path} holds {flat.size} float32 values, the manifest says "
-            f"{manifest.get('num_elements')}")
-    tensors = {}
-    for t in manifest["tensors"]:
-        shape = tuple(int(s) for s in t["shape"])
-        size = int(np.prod(shape, dtype=np.int64))
-        offset = int(t["offset"])
-        if offset < 0 or offset + size > flat.size:
-            raise PolicyFileError(f"{path}: tensor {t['name']!r} (offset {offset}, {size} "
-                                  f"values) lies outside the {flat.size} values of the file")
-        tensors[t["name"]] = np.ascontiguousarray(
-            flat[offset:offset + size].reshape(shape), dtype=np.float32)
-    return tensors
+            f"{manifest['num_elements']}")
+    return {t["name"]: np.ascontiguousarray(
+                flat[t["offset"]:t["offset"] + t["size"]].reshape(t["shape"]), dtype=np.float32)
+            for t in manifest["tensors"]}
 
 
 class FlatPolicy:
     """`policy(obs) -> action`: the normaliser and the MLP of an exported policy, in numpy."""
 
     def __init__(self, tensors: dict, manifest: dict):
+        """`manifest` as read_manifest returns it (validated), `tensors` as load_tensors."""
         norm = manifest["normalizer"]
         self.obs_mean = tensors[norm["mean"]]  # (25,)
         self.obs_std = tensors[norm["std"]]  # (25,)
         self.obs_clip = np.float32(tensors[norm["clip"]].reshape(()))
-        self.layers = []  # (kernel (in, out), bias (out,), activation)
-        for layer in manifest["layers"]:
-            activation = layer["activation"]
-            if activation not in ACTIVATIONS:
-                raise PolicyFileError(
-                    f"unknown activation {activation!r}; known: {sorted(ACTIVATIONS)}")
-            self.layers.append((tensors[layer["kernel"]], tensors[layer["bias"]],
-                                ACTIVATIONS[activation]))
+        self.layers = [(tensors[layer["kernel"]], tensors[layer["bias"]],  # (in, out), (out,)
+                        ACTIVATIONS[layer["activation"]]) for layer in manifest["layers"]]
         self.action_scale = np.float32(manifest["action_scale"])
         self.observation_names = tuple(o["name"] for o in manifest["observations"])
         self.action_joints = tuple(manifest["action_joints"])

@@ -1,5 +1,7 @@
 """Policy export round trips: training params, policy.bin via numpy and policy.jax give
-the same actions; integrity, format-version and missing-path errors; the CLI."""
+the same actions; integrity, format-version and missing-path errors; the CLI; every
+manifest field hashed (an edit is refused by every loader) and validated (named
+errors); --rehash of a format-1 manifest; the committed GPU export read here."""
 
 import json
 import shutil
@@ -12,6 +14,7 @@ import orbax.checkpoint as ocp
 import pytest
 
 from lehpa_mjx import constants, export, policy_numpy
+from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.td3 import networks as td3_networks
 from lehpa_mjx.td3 import train
 
@@ -218,3 +221,116 @@ def test_cli_export_then_bench(exported, tmp_path, capsys):
     for loader in ("numpy_loader", "jax_export"):
         assert 0 < result[loader]["median_us"] <= result[loader]["p99_us"]
     assert "wrote" in capsys.readouterr().out
+
+
+# --- manifest integrity and validation ----------------------------------------------------
+def _edit_manifest(src, dst, edit, rehash=False):
+    """A copy of an export with policy.json edited; `rehash`: its field_sha256 recomputed, as
+    a manifest written by another exporter would be, so only the validation can refuse it."""
+    out = shutil.copytree(src, dst)
+    manifest = json.loads((out / "policy.json").read_text())
+    edit(manifest)
+    if rehash:
+        manifest[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(manifest)
+    (out / "policy.json").write_text(json.dumps(manifest, indent=2))
+    return out
+
+
+def _loaders():
+    return (export.load_flat, export.load_jax, export.load_jnp,
+            lambda d: eval_cli.load_policy(str(d)))
+
+
+@pytest.mark.parametrize("field, edit", [
+    ("action_scale", lambda m: m.update(action_scale=2 * m["action_scale"])),
+    ("layers", lambda m: m["layers"][0].update(activation="tanh")),
+    ("normalizer", lambda m: m["normalizer"].update(std="obs_mean")),
+])
+def test_edited_manifest_is_refused_by_every_loader(exported, tmp_path, field, edit):
+    out = _edit_manifest(exported.out, tmp_path / "copy", edit)
+    for load in _loaders():
+        with pytest.raises(policy_numpy.PolicyFileError,
+                           match=rf"copy/policy.json: field '{field}' was changed after export"):
+            load(out)
+
+
+def test_added_or_removed_field_is_refused(exported, tmp_path):
+    added = _edit_manifest(exported.out, tmp_path / "added", lambda m: m.update(note="x"))
+    with pytest.raises(policy_numpy.PolicyFileError, match="field 'note' was added after export"):
+        export.load_flat(added)
+    removed = _edit_manifest(exported.out, tmp_path / "removed", lambda m: m.pop("action_unit"))
+    with pytest.raises(policy_numpy.PolicyFileError, match="field 'action_unit' was removed"):
+        export.load_flat(removed)
+
+
+def _swap_kernel_shape(m):
+    m["tensors"][3]["shape"] = m["tensors"][3]["shape"][::-1]  # hidden_0/kernel (25, 16)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m["layers"][1].update(activation="swish"),
+     r"field 'layers\[1\].activation' is an unknown activation 'swish'; known: \['linear', "),
+    (_swap_kernel_shape, r"field 'layers\[0\].kernel' names tensor 'hidden_0/kernel' of shape "
+                         r"\[16, 25\]; expected \[25, 16\]"),
+    (lambda m: m["tensors"][0].update(shape=[24]), r"field 'tensors\[0\].size' must be the "
+                                                    r"product of shape \[24\]"),
+    (lambda m: m.update(action_scale="0.3"), "field 'action_scale' must be a finite number > 0"),
+    (lambda m: m.update(bin_file="../policy.bin"), "field 'bin_file' must be a file name"),
+    (lambda m: m["layers"].pop(), r"field 'layers' must end in action_size = 4 outputs, got 8"),
+])
+def test_invalid_fields_are_named_errors(exported, tmp_path, edit, message):
+    out = _edit_manifest(exported.out, tmp_path / "copy", edit, rehash=True)
+    for load in (export.load_flat, export.load_jax):
+        with pytest.raises(policy_numpy.PolicyFileError, match="copy/policy.json: " + message):
+            load(out)
+
+
+def _legacy(m):
+    """A manifest as format_version 1 wrote it: no field_sha256."""
+    m.pop(policy_numpy.HASH_FIELD)
+    m["format_version"] = 1
+
+
+def test_rehash_restores_a_legacy_manifest_and_refuses_an_edited_one(exported, tmp_path, capsys):
+    legacy = _edit_manifest(exported.out, tmp_path / "legacy", _legacy)
+    with pytest.raises(policy_numpy.PolicyFileError, match="format_version 1 has no field_sha256; "
+                                                           "run `python -m lehpa_mjx.export --rehash"):
+        export.load_flat(legacy)
+    assert export.main(["--rehash", str(legacy)]) == 0
+    assert "rehashed" in capsys.readouterr().out
+    assert json.loads((legacy / "policy.json").read_text()) == exported.manifest  # as exported
+    obs = _observations(exported.normalizer, 4)
+    np.testing.assert_array_equal(export.load_flat(legacy)(obs), export.load_flat(exported.out)(obs))
+    assert export.main(["--rehash", str(legacy)]) == 0  # rerunnable
+
+    edited = _edit_manifest(exported.out, tmp_path / "edited", lambda m: (
+        _legacy(m), m.update(action_scale=1.0)))
+    assert export.main(["--rehash", str(edited)]) == 2
+    assert ("field 'action_scale' is 1.0, policy.bin and the training config give "
+            f"{constants.ACTION_SCALE_RAD}: not rehashing") in capsys.readouterr().err
+
+
+def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capsys):
+    """experiments/results/best was exported on an H100 with jax 0.11; its policy.jax may be
+    unreadable by an older jax (StableHLO 1.18): load_jax then runs policy.bin and says so."""
+    best = constants.RESULTS_DIR / "best"
+    manifest = policy_numpy.read_manifest(best)
+    assert manifest["versions"]["jax"].startswith("0.11.")
+    for name in ("best_cpu", "paper"):  # every committed export carries the field hashes
+        assert policy_numpy.read_manifest(constants.RESULTS_DIR / name)["format_version"] == 2
+    eval_fn, identity, _ = eval_cli.load_policy(str(best))
+    assert identity["sha256"] == manifest["sha256"]
+    flat = export.load_flat(best)
+    jax_policy = export.load_jax(best)
+    obs = (flat.obs_mean + flat.obs_std * np.random.default_rng(0).standard_normal((8, OBS))
+           ).astype(np.float32)
+    reference = flat(obs)
+    assert np.std(reference) > 1e-3
+    np.testing.assert_allclose(np.asarray(eval_fn(jnp.asarray(obs))), reference, atol=ATOL, rtol=0)
+    np.testing.assert_allclose(np.asarray(jax_policy(obs)), reference, atol=ATOL, rtol=0)
+    if jax_policy.source.name == "policy.bin":  # this jax could not read policy.jax
+        assert "policy.jax (jax 0.11." in capsys.readouterr().err
+        with pytest.raises(policy_numpy.PolicyFileError, match="cannot be read by jax"):
+            export.load_jax(best, fallback=False)
+    else:
+        assert jax_policy.source.name == "policy.jax" and jax_policy.exported is not None
