@@ -1,14 +1,18 @@
 """`make train`: TD3 (lehpa_mjx.td3) on the E2EDRL environment (lehpa_mjx.env).
 
   python -m lehpa_mjx.train [--config NAME_OR_JSON] [--run-dir runs/<name>]
-                            [--resume RUN_DIR] [--total-steps N] [--devices N] [--progress]
+                            [--resume RUN_DIR [--step N]] [--total-steps N] [--devices N]
+                            [--progress]
 
 --config: a name in experiments/configs/ (gpu, cpu, paper), a path to a JSON
 file, or inline JSON; default: best.json on a GPU, cpu.json otherwise. A config
 has sections `env` (EnvConfig), `td3` (TD3Config, optionally "preset"), `run`
 (RunConfig) and an optional `description`; unknown keys are a ValueError before
-anything compiles. --resume continues a run exactly from its latest checkpoint,
-with its saved config (--total-steps may extend it). --devices (run.devices,
+anything compiles. --resume continues a run exactly from its newest checkpoint
+that restores (a corrupt or partial one is named, set aside as <step>.corrupt, and
+the next older one used), with its saved config (--total-steps may extend it);
+--step N resumes from checkpoints/N instead, setting the newer ones aside as
+<step>.rolled_back. --devices (run.devices,
 default 1) trains on that many devices of the backend (td3.make_train with a
 mesh); td3.data_shards must be a multiple of it, and a run may resume on another
 device count, as the learner's math depends on td3.data_shards only.
@@ -254,8 +258,10 @@ def _format_summary(s: dict) -> str:
 
 
 # --- entry point --------------------------------------------------------------------
-def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = False) -> dict:
-    """Trains, writes run_dir (module docstring), returns the summary."""
+def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = False,
+          resume_step=None) -> dict:
+    """Trains, writes run_dir (module docstring), returns the summary; `resume_step`: the
+    checkpoint to resume from (default: the newest that restores)."""
     start = time.perf_counter()
     run_dir = pathlib.Path(run_dir)
     if not resume and any((run_dir / "checkpoints").glob("*")):
@@ -292,7 +298,7 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
         env, config.td3, run_dir, run.total_env_steps, run.chunk_iterations,
         checkpoint_every_chunks=run.checkpoint_every_chunks, max_checkpoints=run.max_checkpoints,
         eval_fn=eval_fn, eval_every_chunks=max(run.eval_every_chunks, 1), log_fn=log_fn,
-        resume=resume, progress=progress, config_file="td3_config.json",
+        resume=resume, resume_step=resume_step, progress=progress, config_file="td3_config.json",
         mesh=td3_lib.make_mesh(run.devices))
     final_eval = evaluate(final) if config.run.eval_every_chunks else None
     summary = summarise(run_dir, time.perf_counter() - start, session_rows)
@@ -311,6 +317,9 @@ def main(argv=None):
     parser.add_argument("--config", help="name in experiments/configs, JSON file or inline JSON")
     parser.add_argument("--run-dir", type=pathlib.Path, help="default runs/<config>-<time>")
     parser.add_argument("--resume", type=pathlib.Path, help="continue the run in this directory")
+    parser.add_argument("--step", type=int,
+                        help="with --resume: the checkpoint (env step) to continue from "
+                             "(default: the newest that restores)")
     parser.add_argument("--total-steps", type=int, help="override run.total_env_steps")
     parser.add_argument("--devices", type=int, help="override run.devices (default 1)")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
@@ -319,6 +328,8 @@ def main(argv=None):
     jax.config.update("jax_default_matmul_precision",
                       os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest"))
 
+    if args.step is not None and args.resume is None:
+        parser.error("--step N needs --resume RUN_DIR")
     if args.resume is not None:
         if args.config is not None:
             parser.error("--resume uses the run's saved config; do not pass --config")
@@ -342,7 +353,11 @@ def main(argv=None):
           f"batch {config.td3.batch_size}, networks {config.td3.actor_hidden}/{config.td3.critic_hidden}")
     sys.stdout.flush()
     try:
-        summary = train(config, run_dir, resume=args.resume is not None, progress=args.progress)
+        summary = train(config, run_dir, resume=args.resume is not None, progress=args.progress,
+                        resume_step=args.step)
+    except (FileNotFoundError, td3_lib.CheckpointError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
     except KeyboardInterrupt:  # run_training has saved a checkpoint already
         print(f"stopped; continue with: make train RESUME={run_dir}", file=sys.stderr)
         sys.exit(130)

@@ -3,6 +3,7 @@ known optimal Q, termination vs truncation, tracing, checkpoint resume, config."
 
 import csv
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -289,14 +290,36 @@ SMALL = dict(num_envs=4, batch_size=16, buffer_capacity=256, warmup_steps=16,
              actor_hidden=(8, 8), critic_hidden=(8, 8), action_scale=1.0, seed=3)
 
 
-def test_interrupt_then_resume_continues_exactly(tmp_path):
+@pytest.fixture(scope="module")
+def straight_run(tmp_path_factory):
+    """Three chunks of 5 iterations on ChainEnv, a checkpoint after each (env steps 20, 40, 60)."""
     env = ChainEnv(truncate=True)
     config = train.TD3Config(**SMALL)
+    run_dir = tmp_path_factory.mktemp("straight")
+    with jax.debug_key_reuse(True):
+        final = train.run_training(
+            env, config, run_dir, 3 * 5 * config.num_envs, 5, checkpoint_every_chunks=1,
+            eval_fn=lambda ts: {"iteration": int(ts.iteration)}, eval_every_chunks=1,
+            progress=False)
+    return env, config, run_dir, final
+
+
+def _assert_same_state(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(x, y)
+
+
+def _rows(run_dir, skip=("wall_time_s", "steps_per_s")):
+    return [{k: v for k, v in r.items() if k not in skip}
+            for r in csv.DictReader((run_dir / "log.csv").open())]
+
+
+def test_interrupt_then_resume_continues_exactly(tmp_path, straight_run):
+    env, config, straight_dir, straight = straight_run
     steps_per_chunk = 5 * config.num_envs
-    straight = train.run_training(
-        env, config, tmp_path / "straight", 3 * steps_per_chunk, 5, checkpoint_every_chunks=1,
-        eval_fn=lambda ts: {"iteration": int(ts.iteration)}, eval_every_chunks=1, progress=False)
-    eval_rows = list(csv.DictReader((tmp_path / "straight" / "eval.csv").open()))
+    eval_rows = list(csv.DictReader((straight_dir / "eval.csv").open()))
     assert [int(r["iteration"]) for r in eval_rows] == [5, 10, 15]
 
     def interrupt_after_second_chunk(row, ts):
@@ -314,15 +337,9 @@ def test_interrupt_then_resume_continues_exactly(tmp_path):
                                  progress=False)
 
     assert int(resumed.iteration) == int(straight.iteration) == 15
-    for a, b in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed)):
-        if jnp.issubdtype(a.dtype, jax.dtypes.prng_key):
-            a, b = jax.random.key_data(a), jax.random.key_data(b)
-        np.testing.assert_array_equal(a, b)
-    rows, straight_rows = (list(csv.DictReader((d / "log.csv").open())) for d in
-                           (run_dir, tmp_path / "straight"))
-    timing = ("wall_time_s", "steps_per_s")
-    assert [{k: v for k, v in r.items() if k not in timing} for r in rows] == \
-        [{k: v for k, v in r.items() if k not in timing} for r in straight_rows]
+    _assert_same_state(straight, resumed)
+    rows = _rows(run_dir)
+    assert rows == _rows(straight_dir)
     assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
     assert train.TD3Config.from_dict(json.loads((run_dir / "config.json").read_text())) == config
 
@@ -331,6 +348,67 @@ def test_interrupt_then_resume_continues_exactly(tmp_path):
     networks = train.make_networks_for(1, 1, config)
     np.testing.assert_array_equal(
         policy(params, obs), networks.policy(resumed.learner.actor_params, resumed.normalizer, obs))
+
+
+def _two_checkpoints(straight_dir, tmp_path):
+    """A copy of the straight run stopped after its second checkpoint: steps 20 and 40."""
+    run_dir = shutil.copytree(straight_dir, tmp_path / "run")
+    shutil.rmtree(run_dir / "checkpoints" / "60")
+    shutil.rmtree(run_dir / "policy")
+    return run_dir
+
+
+def test_resume_falls_back_past_a_corrupt_checkpoint(tmp_path, straight_run, capsys):
+    """The newest of two checkpoints truncated (a partly written file): the resume names the
+    step and the file, sets it aside, and continues exactly from the older one."""
+    env, config, straight_dir, straight = straight_run
+    run_dir = _two_checkpoints(straight_dir, tmp_path)
+    data = max((run_dir / "checkpoints" / "40" / "default" / "d").iterdir(),
+               key=lambda f: f.stat().st_size)
+    data.write_bytes(data.read_bytes()[:data.stat().st_size // 2])
+
+    restored = train.load_checkpoint(run_dir, env, config)  # read only: nothing moved
+    assert int(restored.iteration) == 5
+    err = capsys.readouterr().err
+    assert f"warning: checkpoint 40 is corrupt or partial: {data}: OUT_OF_RANGE" in err
+    assert f"using checkpoint 20, the newest intact one in {run_dir / 'checkpoints'}" in err
+    with pytest.raises(train.CheckpointError, match=f"checkpoint 40 is corrupt or partial: {data}"):
+        train.load_checkpoint(run_dir, env, config, step=40)
+
+    resumed = train.run_training(env, config, run_dir, 60, 5, resume=True, progress=False)
+    err = capsys.readouterr().err
+    assert f"checkpoint 40 is corrupt or partial: {data}" in err
+    assert f"moved checkpoint 40 to {run_dir / 'checkpoints' / '40.corrupt'}" in err
+    assert f"resuming from checkpoint 20, the newest intact one in {run_dir / 'checkpoints'}" in err
+    _assert_same_state(straight, resumed)
+    assert _rows(run_dir) == _rows(straight_dir)
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["20", "40.corrupt", "60"]
+
+
+def test_resume_from_a_chosen_step(tmp_path, straight_run, capsys):
+    """resume_step (lehpa_mjx.train --resume DIR --step N) continues exactly from that
+    checkpoint; the newer ones are set aside, as orbax saves no step below its latest."""
+    env, config, straight_dir, straight = straight_run
+    run_dir = _two_checkpoints(straight_dir, tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 30 .* saved steps: \[20, 40\]"):
+        train.run_training(env, config, run_dir, 60, 5, resume=True, resume_step=30,
+                           progress=False)
+    resumed = train.run_training(env, config, run_dir, 60, 5, resume=True, resume_step=20,
+                                 progress=False)
+    assert f"moved checkpoint 40 to {run_dir / 'checkpoints' / '40.rolled_back'}" in \
+        capsys.readouterr().err
+    _assert_same_state(straight, resumed)
+    assert _rows(run_dir) == _rows(straight_dir)
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == [
+        "20", "40.rolled_back", "60"]
+
+
+def test_train_cli_step_needs_resume(capsys):
+    from lehpa_mjx import train as train_cli
+
+    with pytest.raises(SystemExit):
+        train_cli.main(["--step", "20"])
+    assert "--step N needs --resume RUN_DIR" in capsys.readouterr().err
 
 
 def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):

@@ -9,11 +9,13 @@ buffer pytree. losses.py: `make_losses`. train.py: `TD3Config`, `make_train`
 from lehpa_mjx.td3.train import (
     PRESETS,
     TD3,
+    CheckpointError,
     LearnerState,
     TD3Config,
     TrainState,
     export_policy,
     load_checkpoint,
+    restore_checkpoint,
     load_policy,
     make_mesh,
     make_networks_for,

@@ -28,6 +28,8 @@ import dataclasses
 import json
 import math
 import pathlib
+import re
+import sys
 import time
 from typing import Any, Callable, Mapping, NamedTuple, Optional
 
@@ -415,16 +417,105 @@ def _abstract_state(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = 
     return jax.eval_shape(make_train(env, config, mesh).init, jax.random.key(config.seed))
 
 
+class CheckpointError(ValueError):
+    """A checkpoint that orbax cannot restore: corrupt or partial files."""
+
+
+_REQUIRED_FILES = ("default/_METADATA", "default/manifest.ocdbt")  # of checkpoints/<step>/
+_JSON_FILES = ("default/_METADATA", "_CHECKPOINT_METADATA", "default/_sharding",
+               "default/array_metadatas/process_0")
+
+
+def _bad_file(step_dir: pathlib.Path, err: BaseException) -> pathlib.Path:
+    """The file of checkpoints/<step>/ that a failed restore points at: the one tensorstore
+    names, else a missing or unparsable metadata file, else the step folder itself."""
+    named = [pathlib.Path(m) for m in re.findall(r'local file "([^"]+)"', str(err))]
+    named = [f for f in named if f.is_relative_to(step_dir.absolute()) and not f.is_dir()]
+    if named:
+        return named[-1]
+    for name in _REQUIRED_FILES:
+        if not (step_dir / name).is_file():
+            return step_dir / name
+    for name in _JSON_FILES:
+        try:
+            if (step_dir / name).is_file():
+                json.loads((step_dir / name).read_text())
+        except ValueError:
+            return step_dir / name
+    if isinstance(err, (KeyError, TypeError, ValueError)) and "tensorstore" not in str(err):
+        return step_dir / "default" / "_METADATA"  # orbax read a tree it could not map
+    return step_dir
+
+
+def _restore(manager: ocp.CheckpointManager, step: int, abstract) -> TrainState:
+    """manager.restore(step), or CheckpointError naming the step and the file."""
+    try:
+        return manager.restore(step, args=ocp.args.StandardRestore(abstract))
+    except Exception as err:  # noqa: BLE001 (orbax and tensorstore raise many kinds)
+        step_dir = pathlib.Path(manager.directory) / str(step)
+        raise CheckpointError(f"checkpoint {step} is corrupt or partial: "
+                              f"{_bad_file(step_dir, err)}: {_reason(err)}") from err
+
+
+def _reason(err: BaseException) -> str:
+    """One line of a restore error; of tensorstore's long chains, the status and last clause."""
+    text = str(err).split(" [tensorstore_spec")[0].strip()
+    if 'local file "' in text:  # 'DATA_LOSS: Error opening ... of local file "...": <what>'
+        code, tail = text.split(":", 1)[0], text.rsplit('": ', 1)
+        return f"{code}: {tail[1]}" if len(tail) == 2 else code
+    return f"{type(err).__name__}: {(text.splitlines() or [''])[0][:200]}"
+
+
+def restore_checkpoint(manager: ocp.CheckpointManager, abstract, step: Optional[int] = None,
+                       set_aside: bool = False) -> tuple[TrainState, int]:
+    """(state, step) of checkpoint `step`, or of the newest one that restores.
+
+    A checkpoint that does not restore is CheckpointError where `step` names it; else one
+    line on stderr names it and the next older is tried. `set_aside` (a resume, which
+    saves again): the unreadable checkpoints and those newer than `step` are renamed
+    <step>.corrupt or <step>.rolled_back, since orbax saves no step below its latest.
+    """
+    directory = pathlib.Path(manager.directory)
+    steps = sorted(manager.all_steps(), reverse=True)
+    if step is not None and step not in steps:
+        raise FileNotFoundError(f"no checkpoint of step {step} in {directory}; saved steps: "
+                                f"{sorted(steps)}")
+    failed = []
+    for candidate in ([step] if step is not None else steps):
+        try:
+            state = _restore(manager, candidate, abstract)
+        except CheckpointError as err:
+            if step is not None:
+                raise
+            print(f"warning: {err}; trying an older checkpoint", file=sys.stderr, flush=True)
+            failed.append(candidate)
+            continue
+        newer = [s for s in steps if s > candidate and s not in failed]
+        if set_aside:
+            for s in failed + newer:
+                suffix = "corrupt" if s in failed else "rolled_back"
+                target = directory / f"{s}.{suffix}"
+                while target.exists():
+                    target = target.with_name(target.name + "_")
+                (directory / str(s)).rename(target)
+                print(f"moved checkpoint {s} to {target}", file=sys.stderr, flush=True)
+            manager.reload()
+        if failed:
+            print(f"{'resuming from' if set_aside else 'using'} checkpoint {candidate}, the newest "
+                  f"intact one in {directory}", file=sys.stderr, flush=True)
+        return state, candidate
+    if not steps:
+        raise FileNotFoundError(f"no checkpoint in {directory}")
+    raise CheckpointError(f"no intact checkpoint in {directory}: steps {sorted(failed)} are all "
+                          f"corrupt or partial (see the lines above)")
+
+
 def load_checkpoint(run_dir, env, config: TD3Config, step: Optional[int] = None,
                     mesh: Optional[jax.sharding.Mesh] = None) -> TrainState:
-    """The train state saved at env step `step` (default: the latest) of `run_dir`,
-    sharded over `mesh` as make_train(env, config, mesh) shards it."""
+    """The train state saved at env step `step` (default: the newest that restores) of
+    `run_dir`, sharded over `mesh` as make_train(env, config, mesh) shards it."""
     with _checkpoint_manager(pathlib.Path(run_dir) / "checkpoints", 1) as manager:
-        step = manager.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {pathlib.Path(run_dir) / 'checkpoints'}")
-        return manager.restore(
-            step, args=ocp.args.StandardRestore(_abstract_state(env, config, mesh)))
+        return restore_checkpoint(manager, _abstract_state(env, config, mesh), step)[0]
 
 
 def export_policy(path, train_state: TrainState) -> None:
@@ -507,6 +598,7 @@ def run_training(
     eval_every_chunks: int = 10,
     log_fn: Optional[Callable[[dict, TrainState], None]] = None,
     resume: bool = False,
+    resume_step: Optional[int] = None,
     progress: bool = True,
     config_file: str = "config.json",
     mesh: Optional[jax.sharding.Mesh] = None,
@@ -516,7 +608,9 @@ def run_training(
     Writes run_dir/config.json (the TD3Config; `config_file` renames it, e.g. when the
     caller keeps its own config.json there), log.csv (one row per chunk), eval.csv (if eval_fn),
     checkpoints/<env_steps>/ (orbax, the full TrainState) and policy/ (export_policy).
-    `resume=True` continues exactly from the latest checkpoint (or starts fresh if none).
+    `resume=True` continues exactly from the latest checkpoint (or starts fresh if none);
+    from `resume_step` if given, else from the newest that restores (restore_checkpoint;
+    unreadable and newer checkpoints are set aside, with one line on stderr each).
     Ctrl-C saves a checkpoint and re-raises; a non-finite state stops with
     FloatingPointError without checkpointing it. `mesh`: the devices (make_train); a
     run may resume on another number of devices, as the math is fixed by the config.
@@ -529,9 +623,16 @@ def run_training(
         raise ValueError(f"{run_dir} has checkpoints: pass resume=True or use a fresh run_dir")
     _write_config(run_dir, config, resume, config_file)
     td3 = make_train(env, config, mesh)
-    if manager.latest_step() is not None:
-        ts = manager.restore(manager.latest_step(),
-                             args=ocp.args.StandardRestore(_abstract_state(env, config, mesh)))
+    if resume_step is not None and not resume:
+        manager.close()
+        raise ValueError("resume_step needs resume=True")
+    if manager.latest_step() is not None or resume_step is not None:
+        try:
+            ts, _ = restore_checkpoint(manager, _abstract_state(env, config, mesh), resume_step,
+                                       set_aside=True)
+        except BaseException:
+            manager.close()
+            raise
     else:
         ts = td3.init(jax.random.key(config.seed))
     env_steps = start_env_steps = int(ts.iteration) * config.num_envs
