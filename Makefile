@@ -18,9 +18,10 @@ venv: $(STAMP)
 test: $(STAMP)
 	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q
 
-# RESUME=<run dir> continues a run exactly where it stopped; DEVICES=N trains over N devices.
+# RESUME=<run dir> continues a run exactly where it stopped (STEP=N: from checkpoint N);
+# DEVICES=N trains over N devices.
 train: $(STAMP)
-	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m lehpa_mjx.train $(if $(RESUME),--resume $(RESUME),) $(if $(DEVICES),--devices $(DEVICES),)
+	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m lehpa_mjx.train $(if $(RESUME),--resume $(RESUME),) $(if $(STEP),--step $(STEP),) $(if $(DEVICES),--devices $(DEVICES),)
 
 clean:
 	rm -rf $(VENV)
