@@ -117,6 +117,10 @@ class EnvConfig:
     # True: info["hei_substeps"] (substeps_per_step, 11) holds the HEI of every
     # substep, for figures of forces that vary within a step (evaluation only).
     record_substep_hei: bool = False
+    # True: info["physics_substeps"] holds the physics state after every substep and
+    # info["substep_info"] the forces that acted in it (a PhysicsState and a
+    # physics.SubstepInfo, leading axis substeps_per_step), for rendering.
+    record_substep_physics: bool = False
 
     def __post_init__(self):
         config_util.check_fields(self, _RULES)
@@ -170,6 +174,7 @@ _RULES = {  # field: (type, check, what a valid value is)
     "scale_observations": (bool, lambda v: True, "a bool"),
     "oracle_lookahead_s": (float, _finite_nonneg, "a finite float >= 0"),
     "record_substep_hei": (bool, lambda v: True, "a bool"),
+    "record_substep_physics": (bool, lambda v: True, "a bool"),
 }
 
 
@@ -291,6 +296,11 @@ class ExoEnv(brax_base.Env):
         info = {"truncation": zero, "hei_sq_mean": hei ** 2}
         if self.config.record_substep_hei:  # the same pytree as `step`'s
             info["hei_substeps"] = jnp.broadcast_to(hei, (self.config.substeps_per_step, hei.shape[0]))
+        if self.config.record_substep_physics:
+            n = self.config.substeps_per_step
+            info["physics_substeps"] = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), phys)
+            shapes = jax.eval_shape(self.model.substep, phys, jnp.zeros(self.action_size))[1]
+            info["substep_info"] = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), shapes)
         return brax_base.State(
             pipeline_state=pipeline, obs=self._observation(phys, hei), reward=zero, done=zero,
             metrics=metrics, info=info)
@@ -318,12 +328,13 @@ class ExoEnv(brax_base.Env):
             phys, info = model.substep(phys, torque)
             max_torque = jnp.maximum(max_torque, jnp.max(jnp.abs(torque)))
             hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
-            recorded = info.hei if cfg.record_substep_hei else None
+            recorded = (info.hei if cfg.record_substep_hei else None,
+                        (phys, info) if cfg.record_substep_physics else None)
             return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei ** 2), recorded
 
         n_hei = len(constants.HEI_COMPONENTS)
         carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(n_hei), jnp.zeros(n_hei))
-        (phys, filtered, max_torque, hei_sum, hei_sq_sum), hei_substeps = jax.lax.scan(
+        (phys, filtered, max_torque, hei_sum, hei_sq_sum), (hei_substeps, phys_substeps) = jax.lax.scan(
             substep, carry0, None, length=cfg.substeps_per_step)
 
         hei, gap = self.model.hei_and_back_gap(phys)
@@ -349,6 +360,8 @@ class ExoEnv(brax_base.Env):
         info["hei_sq_mean"] = jnp.where(finite, hei_sq_sum / cfg.substeps_per_step, 0.0)
         if cfg.record_substep_hei:
             info["hei_substeps"] = jnp.where(finite, hei_substeps, 0.0)
+        if cfg.record_substep_physics:
+            info["physics_substeps"], info["substep_info"] = phys_substeps
         return state.replace(
             pipeline_state=EnvPipelineState(physics=phys, filtered_target=filtered, step=steps),
             obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
