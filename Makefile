@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test train venv clean
+.PHONY: test train tensorboard venv clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,13 @@ test: $(STAMP)
 # RESUME=<run dir> continues a run exactly where it stopped; DEVICES=N trains over N devices.
 train: $(STAMP)
 	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m lehpa_mjx.train $(if $(RESUME),--resume $(RESUME),) $(if $(DEVICES),--devices $(DEVICES),)
+
+# RUN=runs/<name> (or an experiment's --out): its training curves, live. TensorBoard is
+# not a dependency; the first use installs it into the venv.
+tensorboard: $(STAMP)
+	@test -n "$(RUN)" || { echo "usage: make tensorboard RUN=runs/<name>"; exit 2; }
+	@$(PY) -c "import tensorboard" 2>/dev/null || $(PY) -m pip install --quiet tensorboard
+	$(PY) -m tensorboard.main --logdir $(RUN)
 
 clean:
 	rm -rf $(VENV)

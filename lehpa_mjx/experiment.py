@@ -17,6 +17,8 @@ then all speeds completed, then the lowest lambda*): the "selected" policy.
 Writes into --out:
   config.json     the TrainConfig; command.txt: the command line
   log.csv         per chunk and seed: wall clock, env steps, training metrics
+  events.out.tfevents.*   log.csv's and curve.csv's numbers for TensorBoard, per seed
+                  (lehpa_mjx.tensorboard_log; `make tensorboard RUN=<out>`)
   curve.csv       per evaluation and seed: wall clock, env steps, lambda*, lambda_bar
                   of each component, the largest lambda, whether the targets are met
   curve.png       episode return, termination rate and lambda* against wall clock
@@ -46,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from lehpa_mjx import constants, env as env_lib, export
+from lehpa_mjx import constants, env as env_lib, export, tensorboard_log
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx import train as train_lib
 from lehpa_mjx.eval import metrics, protocol, report
@@ -184,6 +186,7 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
 
     log = td3_lib.train.CsvLog(out_dir / "log.csv", LOG_COLUMNS)
     curve = td3_lib.train.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS)
+    scalars = tensorboard_log.ScalarLog(out_dir)
     selected: list = [None] * seeds  # (Evaluation, env_steps, wall, params on the host)
     first_paper_target: list = [None] * seeds  # (wall, env_steps)
     last_eval_wall = -math.inf
@@ -195,7 +198,9 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
     def record(ts, evals, when):
         env_steps = int(np.asarray(ts.iteration)[0]) * cfg.num_envs
         for k, ev in enumerate(evals):
-            curve.write(_curve_row(k, when, env_steps, ev))
+            row = _curve_row(k, when, env_steps, ev)
+            curve.write(row)
+            scalars.write("eval", row, env_steps, seed=k)
             if first_paper_target[k] is None and ev.paper_target_met:
                 first_paper_target[k] = (when, env_steps)
             if selected[k] is None or ev.score() > selected[k][0].score():
@@ -224,9 +229,11 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
             now = wall()
             env_steps = int(m["iteration"][0]) * cfg.num_envs
             for k in range(seeds):
-                log.write({"seed": k, "wall_clock_s": round(now, 2), "env_steps": env_steps,
-                           "steps_per_s": iterations * cfg.num_envs * seeds / seconds,
-                           **{c: float(m[c][k]) for c in LOG_COLUMNS[3:] if c in m}})
+                row = {"seed": k, "wall_clock_s": round(now, 2), "env_steps": env_steps,
+                       "steps_per_s": iterations * cfg.num_envs * seeds / seconds,
+                       **{c: float(m[c][k]) for c in LOG_COLUMNS[3:] if c in m}}
+                log.write(row)
+                scalars.write("train", row, env_steps, seed=k)
             bar.n = min(int(now), bar.total)
             bar.set_postfix(ret=f"{_mean_finite(m['episode_return']):.3g}",
                             term=f"{_mean_finite(m['termination_rate']):.2f}",
@@ -248,6 +255,7 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
         final = evaluate_all(ts)
         record(ts, final, wall())
     curve.close()
+    scalars.close()
     if any(s is None for s in selected):
         raise RuntimeError(f"stopped ({stopped_by}) before every seed was evaluated; "
                            f"nothing to export (log: {out_dir / 'log.csv'})")

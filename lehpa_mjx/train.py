@@ -14,7 +14,8 @@ mesh); td3.data_shards must be a multiple of it, and a run may resume on another
 device count, as the learner's math depends on td3.data_shards only.
 
 Writes RUN_DIR/: config.json (the whole config), td3_config.json (the learner's,
-checked on resume), log.csv (one row per chunk), eval.csv (deterministic policy
+checked on resume), log.csv (one row per chunk) and its TensorBoard events
+(lehpa_mjx.tensorboard_log; `make tensorboard RUN=RUN_DIR`), eval.csv (deterministic policy
 and passive mode on fixed starts, if run.eval_every_chunks), checkpoints/,
 policy/ (final actor and normaliser, td3.load_policy) and summary.json (episode
 return first vs last chunk, termination rate, env steps/s, wall clock).
@@ -36,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import tqdm
 
-from lehpa_mjx import config_util, constants, env as env_lib
+from lehpa_mjx import config_util, constants, env as env_lib, tensorboard_log
 from lehpa_mjx import td3 as td3_lib
 
 CONFIG_DIR = constants.REPO_DIR / "experiments" / "configs"
@@ -263,12 +264,14 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     env = env_lib.ExoEnv(config.env)
+    scalars = tensorboard_log.ScalarLog(run_dir)
     eval_fn = None
     if config.run.eval_every_chunks:
         evaluate = make_eval_fn(env, config)
 
         def eval_fn(ts):
             row = evaluate(ts)
+            scalars.write("eval", row, int(ts.iteration) * config.td3.num_envs)
             tqdm.tqdm.write(
                 f"[{time.perf_counter() - start:7.1f} s] eval: return {row['eval_return']:.2f} "
                 f"(passive {row['passive_return']:.2f}), length {row['eval_length']:.1f}, "
@@ -281,6 +284,7 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
     def log_fn(row, ts):
         del ts
         session_rows.append(row)
+        scalars.write("train", row, row["env_steps"])
         tqdm.tqdm.write(
             f"[{time.perf_counter() - start:7.1f} s] steps {row['env_steps']:>9d}  "
             f"return {row['episode_return']:7.2f}  length {row['episode_length']:5.1f}  "
@@ -288,12 +292,15 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
             f"critic {row['critic_loss']:.3g}  q {row['q_mean']:.3g}  {row['steps_per_s']:.0f} steps/s")
 
     run = config.run
-    final = td3_lib.run_training(
-        env, config.td3, run_dir, run.total_env_steps, run.chunk_iterations,
-        checkpoint_every_chunks=run.checkpoint_every_chunks, max_checkpoints=run.max_checkpoints,
-        eval_fn=eval_fn, eval_every_chunks=max(run.eval_every_chunks, 1), log_fn=log_fn,
-        resume=resume, progress=progress, config_file="td3_config.json",
-        mesh=td3_lib.make_mesh(run.devices))
+    try:
+        final = td3_lib.run_training(
+            env, config.td3, run_dir, run.total_env_steps, run.chunk_iterations,
+            checkpoint_every_chunks=run.checkpoint_every_chunks, max_checkpoints=run.max_checkpoints,
+            eval_fn=eval_fn, eval_every_chunks=max(run.eval_every_chunks, 1), log_fn=log_fn,
+            resume=resume, progress=progress, config_file="td3_config.json",
+            mesh=td3_lib.make_mesh(run.devices))
+    finally:
+        scalars.close()
     final_eval = evaluate(final) if config.run.eval_every_chunks else None
     summary = summarise(run_dir, time.perf_counter() - start, session_rows)
     summary["horizon_steps"] = config.env.horizon_steps

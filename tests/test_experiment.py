@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, experiment, policy_numpy
+from lehpa_mjx import constants, experiment, policy_numpy, tensorboard_log
 from lehpa_mjx import train as train_lib
 
 N_SPEEDS, N_HEI = len(constants.EVAL_SPEEDS_KMH), len(constants.HEI_COMPONENTS)
@@ -70,6 +70,19 @@ def test_two_seeds_train_evaluate_and_export(tmp_path):
     assert len(summary["selected"]["global_ratio"]["values"]) == 2
     lam = [float(r["global_ratio"]) for r in curve]
     assert all(np.isfinite(lam)) and summary["oracle_global_ratio"] < 1.0
+    # TensorBoard beside log.csv: the same numbers, per seed, at the env step.
+    scalars = tensorboard_log.read_scalars(tmp_path)
+    for k in range(2):
+        rows = [r for r in curve if int(r["seed"]) == k]
+        steps, values = zip(*scalars[f"eval/lambda_star/seed{k}"])
+        assert steps == (16, 32, 32)  # after each chunk, then the final evaluation
+        assert values == pytest.approx([float(r["global_ratio"]) for r in rows], rel=1e-6)
+        assert len(scalars[f"eval/lambda_bar_F_nRS/seed{k}"]) == 3
+        train_rows = [r for r in log if int(r["seed"]) == k]
+        for column in ("critic_loss", "actor_loss", "steps_per_s"):
+            steps, values = zip(*scalars[f"train/{column}/seed{k}"])
+            assert steps == (16, 32)
+            assert values == pytest.approx([float(r[column]) for r in train_rows], rel=1e-6)
 
     # Each seed's exported policy; the two seeds are different networks.
     seeds = [policy_numpy.load_flat(tmp_path / f"seed{k}") for k in range(2)]
@@ -84,3 +97,17 @@ def test_two_seeds_train_evaluate_and_export(tmp_path):
     assert report["global_ratio"] == pytest.approx(summary["exported"]["global_ratio"], rel=1e-9)
     assert top.manifest["training_config"]["env"]["reward_hei"] == "rms"
     assert (tmp_path / "curve.png").stat().st_size > 0
+
+
+def test_scalar_log_keeps_curves_only(tmp_path):
+    """lehpa_mjx.train's rows: finite numbers become scalars; steps, clocks, nan and text do not."""
+    log = tensorboard_log.ScalarLog(tmp_path)
+    log.write("train", {"env_steps": 64, "wall_time_s": 1.5, "episode_return": float("nan"),
+                        "termination_rate": 0.25, "critic_loss": 3.0, "note": "x"}, step=64)
+    log.write("train", {"env_steps": 128, "episode_return": 12.5, "termination_rate": 0.0}, step=128)
+    log.write("eval", {"eval_return": 100.0, "global_ratio": 0.5}, step=128)
+    log.close()
+    assert tensorboard_log.read_scalars(tmp_path) == {
+        "train/termination_rate": [(64, 0.25), (128, 0.0)], "train/critic_loss": [(64, 3.0)],
+        "train/episode_return": [(128, 12.5)], "eval/eval_return": [(128, 100.0)],
+        "eval/lambda_star": [(128, 0.5)]}
