@@ -119,6 +119,10 @@ class EnvConfig:
     # vertical ground force (right, left; N), for figures and oscillation measures
     # of forces that vary within a step (evaluation only).
     record_substep_hei: bool = False
+    # True: info["physics_substeps"] holds the physics state after every substep and
+    # info["substep_info"] the forces that acted in it (a PhysicsState and a
+    # physics.SubstepInfo, leading axis substeps_per_step), for rendering.
+    record_substep_physics: bool = False
 
     def __post_init__(self):
         config_util.check_fields(self, _RULES)
@@ -172,6 +176,7 @@ _RULES = {  # field: (type, check, what a valid value is)
     "scale_observations": (bool, lambda v: True, "a bool"),
     "oracle_lookahead_s": (float, _finite_nonneg, "a finite float >= 0"),
     "record_substep_hei": (bool, lambda v: True, "a bool"),
+    "record_substep_physics": (bool, lambda v: True, "a bool"),
 }
 
 
@@ -295,6 +300,11 @@ class ExoEnv(brax_base.Env):
             n = self.config.substeps_per_step
             info["hei_substeps"] = jnp.broadcast_to(hei, (n, hei.shape[0]))
             info["grf_substeps"] = jnp.zeros((n, 2), jnp.float32)
+        if self.config.record_substep_physics:
+            n = self.config.substeps_per_step
+            info["physics_substeps"] = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), phys)
+            shapes = jax.eval_shape(self.model.substep, phys, jnp.zeros(self.action_size))[1]
+            info["substep_info"] = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), shapes)
         return brax_base.State(
             pipeline_state=pipeline, obs=self._observation(phys, hei), reward=zero, done=zero,
             metrics=metrics, info=info)
@@ -322,12 +332,13 @@ class ExoEnv(brax_base.Env):
             phys, info = model.substep(phys, torque)
             max_torque = jnp.maximum(max_torque, jnp.max(jnp.abs(torque)))
             hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
-            recorded = (info.hei, model.foot_totals(info.contact_normal_n)) if cfg.record_substep_hei else None
+            recorded = ((info.hei, model.foot_totals(info.contact_normal_n)) if cfg.record_substep_hei else None,
+                        (phys, info) if cfg.record_substep_physics else None)
             return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei ** 2), recorded
 
         n_hei = len(constants.HEI_COMPONENTS)
         carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(n_hei), jnp.zeros(n_hei))
-        (phys, filtered, max_torque, hei_sum, hei_sq_sum), recorded = jax.lax.scan(
+        (phys, filtered, max_torque, hei_sum, hei_sq_sum), (substep_forces, phys_substeps) = jax.lax.scan(
             substep, carry0, None, length=cfg.substeps_per_step)
 
         hei, gap = self.model.hei_and_back_gap(phys)
@@ -352,8 +363,10 @@ class ExoEnv(brax_base.Env):
         # Mean over the 2 kHz substeps of HEI^2: the RMS of Eq. (6) without aliasing.
         info["hei_sq_mean"] = jnp.where(finite, hei_sq_sum / cfg.substeps_per_step, 0.0)
         if cfg.record_substep_hei:
-            info["hei_substeps"] = jnp.where(finite, recorded[0], 0.0)
-            info["grf_substeps"] = jnp.where(finite, recorded[1], 0.0)
+            info["hei_substeps"] = jnp.where(finite, substep_forces[0], 0.0)
+            info["grf_substeps"] = jnp.where(finite, substep_forces[1], 0.0)
+        if cfg.record_substep_physics:
+            info["physics_substeps"], info["substep_info"] = phys_substeps
         return state.replace(
             pipeline_state=EnvPipelineState(physics=phys, filtered_target=filtered, step=steps),
             obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
