@@ -74,6 +74,8 @@ def bench_c_mujoco(seconds: float = 2.0) -> dict:
             for _ in range(1000):
                 mujoco.mj_step(m, d)
             steps += 1000
+            if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:  # would time a diverged state
+                raise FloatingPointError(f"C MuJoCo diverged on {path.name} (bad qacc at t = {d.time:.3f} s)")
         out[name] = {"steps_per_s": steps / (time.perf_counter() - start), "nv": m.nv}
     print(f"  C MuJoCo mj_step, 1 thread: scene {out['scene']['steps_per_s'] / 1e3:.0f} k/s, "
           f"exo {out['exo']['steps_per_s'] / 1e3:.0f} k/s")

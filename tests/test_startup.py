@@ -1,0 +1,45 @@
+"""Start-up behaviour of every command: no import noise, the compilation cache."""
+
+import os
+import subprocess
+import sys
+
+from lehpa_mjx import compile_cache, constants
+
+
+def _python(args, tmp_path, **env):
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=tmp_path,
+                          env={**os.environ, **env}, timeout=300)
+
+
+def test_help_prints_usage_and_nothing_else(tmp_path):
+    """mjx's "Failed to import warp" lines (stdout) and any banner stay out of --help."""
+    out = _python(["-m", "lehpa_mjx.eval", "--help"], tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("usage:")
+    assert "warp" not in out.stdout.lower() and out.stderr == ""
+
+
+def test_cache_directory_choice(monkeypatch, tmp_path):
+    monkeypatch.setenv(compile_cache.ENV_VAR, "off")
+    assert compile_cache.default_dir() is None
+    monkeypatch.setenv(compile_cache.ENV_VAR, str(tmp_path / "cache"))
+    assert compile_cache.default_dir() == tmp_path / "cache"
+    monkeypatch.delenv(compile_cache.ENV_VAR)
+    assert compile_cache.default_dir() == constants.REPO_DIR / ".jax_cache"  # a source checkout
+
+
+def test_a_compiled_program_lands_in_the_cache(tmp_path):
+    """Importing lehpa_mjx turns the persistent cache on: a jitted program compiled in
+    one process is written there (the next process loads it instead of compiling)."""
+    cache = tmp_path / "cache"
+    program = ("import lehpa_mjx, jax, jax.numpy as jnp; "
+               "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0); "
+               "print(jax.config.jax_compilation_cache_dir); "
+               "jax.jit(lambda x: jnp.sin(x) * 2.0)(jnp.ones(3)).block_until_ready()")
+    out = _python(["-c", program], tmp_path, **{compile_cache.ENV_VAR: str(cache)})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str(cache)
+    assert any(cache.iterdir())
+    off = _python(["-c", program], tmp_path, **{compile_cache.ENV_VAR: "off"})
+    assert off.returncode == 0 and off.stdout.strip() in ("", "None")
