@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# Two worker processes, one test file each (pytest-xdist): XLA compiles on one core, so
+# two files compiling at once use both cores of a 2-core CI machine.
 test: $(STAMP)
-	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q
+	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q -n 2 --dist loadfile
 
 # RESUME=<run dir> continues a run exactly where it stopped (STEP=N: from checkpoint N);
 # DEVICES=N trains over N devices.

@@ -246,6 +246,7 @@ def test_td3_improves_over_random_warmup(model):
     assert sum(terminations(m) for m in late[-3:]) < terminations(warmup)
 
 
+@pytest.mark.slow  # 55 s on the CPU; test_brax_episode_wrapper_truncates_at_its_episode_length covers the Brax API
 def test_brax_ppo_runs_on_the_env(model):
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo

@@ -39,7 +39,8 @@ def test_report_has_every_key_and_figure(oracle_report):
 
 
 def test_passive_against_itself_is_one(tmp_path):
-    assert eval_cli.main(["--policy", "passive", "--cycles", "1", "--out", str(tmp_path)]) == 0
+    # --cycles 2 as the oracle's run: the same sweep program (compilation cache)
+    assert eval_cli.main(["--policy", "passive", "--cycles", "2", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["global_ratio"] == pytest.approx(1.0, abs=1e-6)
     for name in constants.HEI_COMPONENTS:
@@ -59,25 +60,3 @@ def test_window_is_whole_cycles():
     period = constants.period_from_speed_kmh(2.8)
     assert period == pytest.approx(3.6 * constants.DEFAULT_STRIDE_LENGTH_M / 2.8)
     assert protocol.steps_for(period, 5, constants.POLICY_DT_S) == round(5 * period / 0.04)
-
-
-def test_exported_policy_is_evaluated(tmp_path):
-    """`--policy <exported dir>`: an untrained small policy, its manifest's identity in the report."""
-    import jax
-
-    from lehpa_mjx import export
-    from lehpa_mjx.td3 import networks as td3_networks
-    from lehpa_mjx.td3 import train
-
-    config = train.TD3Config(actor_hidden=(16, 16), critic_hidden=(8, 8))
-    nets = train.make_networks_for(len(constants.OBSERVATION_NAMES), len(constants.ACTION_JOINTS), config)
-    params = nets.init_actor(jax.random.key(0))
-    normalizer = td3_networks.normalizer_init(len(constants.OBSERVATION_NAMES))
-    manifest = export.export_params(tmp_path / "policy", params, normalizer, config,
-                                    training_config={"env": {}, "td3": config.to_dict()})
-    out = tmp_path / "eval"
-    assert eval_cli.main(["--policy", str(tmp_path / "policy"), "--cycles", "1", "--out", str(out)]) == 0
-    report = json.loads((out / "report.json").read_text())
-    assert report["policy"]["kind"] == "exported"
-    assert report["policy"]["sha256"] == manifest["sha256"]
-    assert len(report["terminated"]) == len(constants.EVAL_SPEEDS_KMH)

@@ -65,6 +65,9 @@ def test_two_seeds_train_evaluate_and_export(tmp_path):
     assert summary["stopped_by"] == "budget" and summary["env_steps_per_seed"] == 32
     log = _rows(tmp_path / "log.csv")
     assert [(int(r["seed"]), int(r["env_steps"])) for r in log] == [(0, 16), (1, 16), (0, 32), (1, 32)]
+    # A chunk in which no episode ended leaves its episode columns empty, never "nan".
+    assert "nan" not in (tmp_path / "log.csv").read_text()
+    assert all((r["episode_return"] == "") == (float(r["episodes"]) == 0) for r in log)
     curve = _rows(tmp_path / "curve.csv")
     assert len(curve) == 2 * 3  # an evaluation after each chunk, then the final one
     assert len(summary["selected"]["global_ratio"]["values"]) == 2

@@ -1,35 +1,39 @@
 """The committed results still hold on this machine: the exported best policy
-(experiments/results/best, trained on an H100 on the landed physics of commit
-5ed4024) re-evaluated here gives the lambda* recorded for it on the current physics
-(experiments/results/best/cpu_reeval, `python -m lehpa_mjx.eval --policy
-experiments/results/best --out experiments/results/best/cpu_reeval`). A change of
-the physics moves this number: re-evaluate, or retrain, and record it again."""
+(experiments/results/best), evaluated here by `python -m lehpa_mjx.eval --policy
+experiments/results/best`, gives the lambda* recorded for it on the current physics
+(experiments/results/best/cpu_reeval). A change of the physics moves this number:
+re-evaluate, or retrain, and record it again."""
 
 import json
 
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, env as env_lib, physics
+from lehpa_mjx import constants, physics, policy_numpy
 from lehpa_mjx.eval import __main__ as eval_cli
-from lehpa_mjx.eval import metrics, protocol
+from lehpa_mjx.eval import protocol
 
 BEST = constants.RESULTS_DIR / "best"
 REEVALUATED = BEST / "cpu_reeval"
 REPRODUCE_TOLERANCE = 0.01  # |lambda* here - lambda* recorded|, issue 6
 
 
-def test_committed_best_policy_reproduces_its_recorded_lambda():
+def test_committed_best_policy_reproduces_its_recorded_lambda(tmp_path, monkeypatch):
     recorded = json.loads((REEVALUATED / "report.json").read_text())
-    policy_fn, _, env_dict = eval_cli.load_policy(str(BEST))
-    result = protocol.run_sweep(policy_fn, env_lib.EnvConfig.from_dict(env_dict))
-    here = metrics.summarise(result.rms[2], result.rms[0], terminated=result.terminated[2])
+    sweeps = []  # the eval command's SweepResult, for the physics check below
+    run_sweep = protocol.run_sweep
+    monkeypatch.setattr(protocol, "run_sweep", lambda *a, **k: sweeps.append(run_sweep(*a, **k)) or sweeps[-1])
+    assert eval_cli.main(["--policy", str(BEST), "--out", str(tmp_path)]) == 0
+    here = json.loads((tmp_path / "report.json").read_text())
+    manifest = json.loads((BEST / policy_numpy.MANIFEST_NAME).read_text())
+    assert here["policy"]["kind"] == "exported" and here["policy"]["sha256"] == manifest["sha256"]
     assert here["all_speeds_completed"]
     assert here["global_ratio"] == pytest.approx(recorded["global_ratio"], abs=REPRODUCE_TOLERANCE)
     assert here["global_ratio"] <= 0.45  # issue 6's goal
     # Newton over whole cycles: the per-substep vertical GRF of the two feet averages
     # to the pair's weight under every controller at every speed (its window is whole
     # cycles to within one 40 ms step).
+    result, = sweeps
     weight_n = physics.CoupledModel().weight_n
     substeps = result.grf_n.shape[2] // result.measured.shape[1]
     for i in range(len(result.speeds_kmh)):

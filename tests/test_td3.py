@@ -444,3 +444,14 @@ def test_config_validation():
     assert train.TD3Config.from_dict(json.loads(json.dumps(config.to_dict()))) == config
     assert train.PRESETS["paper"].actor_hidden == (512, 512)
     assert train.PRESETS["paper"].critic_hidden == (512, 512)
+
+
+def test_csv_log_leaves_nothing_to_report_empty(tmp_path):
+    """A mean over no finished episode (nan) is written as an empty field, not "nan"."""
+    log = train.CsvLog(tmp_path / "log.csv", ["env_steps", "episode_return", "critic_loss"])
+    log.write({"env_steps": 16, "episode_return": float("nan"), "critic_loss": np.float32(0.5)})
+    log.write({"env_steps": 32, "episode_return": np.float32("nan"), "critic_loss": 0.25})
+    log.close()
+    rows = list(csv.DictReader((tmp_path / "log.csv").open()))
+    assert [r["episode_return"] for r in rows] == ["", ""]
+    assert [float(r["critic_loss"]) for r in rows] == [0.5, 0.25]

@@ -568,7 +568,9 @@ class CsvLog:
         self.file.flush()
 
     def write(self, row: Mapping[str, Any]) -> None:
-        self.writer.writerow(row)
+        """One row; a non-finite number (a mean over no finished episode) is left empty."""
+        self.writer.writerow({k: "" if isinstance(v, (float, np.floating)) and not math.isfinite(v) else v
+                              for k, v in row.items()})
         self.file.flush()
 
     def close(self) -> None:
