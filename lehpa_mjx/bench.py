@@ -1,4 +1,4 @@
-"""Benchmarks, recorded under experiments/results/ with the device named.
+"""Benchmarks, with the device named; `--out experiments/results` records one (default runs/bench).
 
   python -m lehpa_mjx.bench physics [--envs 1024 4096 16384 65536] [--substeps 400]
       physics substeps per second of the full coupled model (passive torques),
@@ -90,7 +90,8 @@ def main(argv=None):
     parser.add_argument("--devices", type=int, nargs="+",
                         help="train: device counts (weak scaling; --envs are per device)")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--out", type=pathlib.Path, default=constants.RESULTS_DIR)
+    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "bench",
+                        help="default runs/bench; experiments/results to record a result")
     args = parser.parse_args(argv)
     print(f"device: {device_description()}")
     if args.what == "physics":

@@ -16,7 +16,8 @@ GAIT_DIR = MODELS_DIR / "gait"
 SCENE_XML = MODELS_DIR / "scene.xml"
 HUMAN_XML = MODELS_DIR / "human.xml"
 EXO_XML = MODELS_DIR / "exo.xml"
-RESULTS_DIR = REPO_DIR / "experiments" / "results"
+RESULTS_DIR = REPO_DIR / "experiments" / "results"  # committed results: written only by an explicit --out
+RUNS_DIR = REPO_DIR / "runs"  # untracked: where commands write by default
 
 # --- default wearer: GB 10000-1988 P50 Chinese adult male --------------------
 DEFAULT_STATURE_M = 1.678

@@ -664,7 +664,7 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
 
 
 def write_latency_result(result: Mapping[str, Any],
-                         results_dir=constants.RESULTS_DIR) -> pathlib.Path:
+                         results_dir=constants.RUNS_DIR / "export_bench") -> pathlib.Path:
     """experiments/results/export_latency_<cpu>.json."""
     results_dir = pathlib.Path(results_dir)
     results_dir.mkdir(parents=True, exist_ok=True)
@@ -691,8 +691,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--bench", type=pathlib.Path, metavar="DIR",
                         help="time single-observation inference of an exported DIR")
     parser.add_argument("--n", type=int, default=2000, help="timed calls per loader (--bench)")
-    parser.add_argument("--results-dir", type=pathlib.Path, default=constants.RESULTS_DIR,
-                        help="where --bench writes export_latency_<cpu>.json")
+    parser.add_argument("--results-dir", type=pathlib.Path, default=constants.RUNS_DIR / "export_bench",
+                        help="where --bench writes export_latency_<cpu>.json (default runs/export_bench)")
     args = parser.parse_args(argv)
     if args.source is None and args.bench is None and args.rehash is None:
         parser.error("give SOURCE --out DIR to export, --rehash DIR or --bench DIR")

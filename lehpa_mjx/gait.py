@@ -343,7 +343,8 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=pathlib.Path, default=constants.RESULTS_DIR, help="output folder")
+    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "gait",
+                        help="output folder (default runs/gait)")
     parser.add_argument("--harmonics", type=int, default=DEFAULT_HARMONICS)
     args = parser.parse_args(argv)
     stride = stride_data()

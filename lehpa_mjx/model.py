@@ -441,7 +441,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--stature", type=float, default=constants.DEFAULT_STATURE_M, help="m")
     parser.add_argument("--mass", type=float, default=constants.DEFAULT_BODY_MASS_KG, help="kg")
-    parser.add_argument("--out", type=pathlib.Path, default=constants.MODELS_DIR)
+    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "models",
+                        help="default runs/models; --out models replaces the committed MJCF")
     args = parser.parse_args(argv)
     for name, path in write_models(args.out, Wearer(args.stature, args.mass)).items():
         print(f"wrote {path}")

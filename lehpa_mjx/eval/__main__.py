@@ -29,16 +29,17 @@ def load_policy(spec: str):
     if not path.exists():
         raise FileNotFoundError(f"--policy {spec!r}: no such file or directory "
                                 f"(expected 'passive', 'oracle', a run/checkpoint dir or an exported dir)")
-    if not (path / policy_numpy.MANIFEST_NAME).exists():
-        # A training run or checkpoint: export it first (same code path as deployment).
-        tmp = pathlib.Path(tempfile.mkdtemp(prefix="lehpa_eval_"))
-        export.export(path, tmp)
-        exported = tmp
+    if (path / policy_numpy.MANIFEST_NAME).exists():
+        fn, manifest = export.load_jnp(path)
+        kind = "exported"
     else:
-        exported = path
-    fn, manifest = export.load_jnp(exported)
-    identity = {"kind": "exported" if exported is path else "training run", "path": str(path.resolve()),
-                "sha256": manifest["sha256"]}
+        # A training run or checkpoint: export it first (same code path as deployment);
+        # the tensors are in memory once loaded, so the export is removed at once.
+        with tempfile.TemporaryDirectory(prefix="lehpa_eval_") as tmp:
+            export.export(path, pathlib.Path(tmp))
+            fn, manifest = export.load_jnp(tmp)
+        kind = "training run"
+    identity = {"kind": kind, "path": str(path.resolve()), "sha256": manifest["sha256"]}
     training = manifest.get("training_config") or {}
     return fn, identity, training.get("env", {})
 
@@ -49,7 +50,7 @@ def main(argv=None):
                         help="passive, oracle, a training run or checkpoint dir, or an exported policy dir")
     parser.add_argument("--speeds", type=float, nargs="+", default=list(constants.EVAL_SPEEDS_KMH))
     parser.add_argument("--cycles", type=int, default=constants.EVAL_CYCLES)
-    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("eval_out"))
+    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "eval", help="default runs/eval")
     args = parser.parse_args(argv)
     if len(args.speeds) != len(constants.EVAL_SPEED_WEIGHTS):
         parser.error(f"--speeds needs {len(constants.EVAL_SPEED_WEIGHTS)} speeds (the weights mu of Eq. (8))")
