@@ -343,10 +343,16 @@ def main(argv=None):
         saved = args.resume / "config.json"
         if not saved.is_file():
             parser.error(f"--resume {args.resume}: no config.json there")
-        config = TrainConfig.from_dict(json.loads(saved.read_text()))
+        try:
+            config = TrainConfig.from_dict(json.loads(saved.read_text()))
+        except (ValueError, TypeError) as err:  # a bad key or value, or not JSON
+            parser.exit(2, f"error: {saved}: {err}\n")
         name, run_dir = args.resume.name, args.resume
     else:
-        name, config = load_config(args.config or default_config_name())
+        try:
+            name, config = load_config(args.config or default_config_name())
+        except (FileNotFoundError, ValueError, TypeError) as err:
+            parser.exit(2, f"error: {err}\n")
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run_dir = args.run_dir or RUNS_DIR / f"{name}-{stamp}"
     if args.total_steps is not None:

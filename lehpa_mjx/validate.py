@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 from matplotlib.figure import Figure
 
-from lehpa_mjx import constants, env as env_lib, gait, model as model_lib, physics
+from lehpa_mjx import constants, env as env_lib, gait, model as model_lib, physics, policy_numpy
 
 # Bounds of the physics-fidelity issue (quantity -> limit), judged in `check_bounds`.
 BOUNDS = {
@@ -481,6 +481,8 @@ def main(argv=None):
     parser.add_argument("--policy", default="", help="an exported policy dir: also measure the oscillation "
                                                      "under it and the oracle (the eval sweep)")
     args = parser.parse_args(argv)
+    if args.policy and not (pathlib.Path(args.policy) / policy_numpy.MANIFEST_NAME).is_file():
+        parser.exit(2, f"error: --policy {args.policy}: no exported policy (policy.json) there\n")
     report = run(args.out, args.cycles, policy_spec=args.policy)
     for name, b in report["bounds"].items():
         print(f"{name:30s} {b['value']:9.4f}  limit {b['limit']:6.3f}  {'ok' if b['holds'] else 'MISSED'}")

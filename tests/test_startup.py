@@ -43,3 +43,12 @@ def test_a_compiled_program_lands_in_the_cache(tmp_path):
     assert any(cache.iterdir())
     off = _python(["-c", program], tmp_path, **{compile_cache.ENV_VAR: "off"})
     assert off.returncode == 0 and off.stdout.strip() in ("", "None")
+
+
+def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"td3": {"num_envz": 3}}')
+    out = _python(["-m", "lehpa_mjx.train", "--config", str(bad)], tmp_path)
+    assert out.returncode == 2
+    assert out.stderr.strip().startswith("error: unknown TD3Config key(s) ['num_envz']")
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
