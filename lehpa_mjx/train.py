@@ -2,7 +2,7 @@
 
   python -m lehpa_mjx.train [--config NAME_OR_JSON] [--run-dir runs/<name>]
                             [--resume RUN_DIR [--step N]] [--total-steps N] [--devices N]
-                            [--progress]
+                            [--no-progress]
 
 --config: a name in experiments/configs/ (gpu, cpu, paper), a path to a JSON
 file, or inline JSON; default: best.json on a GPU, cpu.json otherwise. A config
@@ -329,7 +329,8 @@ def main(argv=None):
                              "(default: the newest that restores)")
     parser.add_argument("--total-steps", type=int, help="override run.total_env_steps")
     parser.add_argument("--devices", type=int, help="override run.devices (default 1)")
-    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
+                        help="a progress bar (default on; --no-progress for plain log lines)")
     args = parser.parse_args(argv)
     # Full float32 matmuls in physics and networks (TF32 hurts RL, mujoco_playground#86).
     jax.config.update("jax_default_matmul_precision",

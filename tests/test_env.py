@@ -286,7 +286,7 @@ def test_brax_episode_wrapper_truncates_at_its_episode_length(model):
 
 
 # --- configs --------------------------------------------------------------------------
-def test_config_errors_are_clear():
+def test_config_errors_are_clear(capsys):
     with pytest.raises(ValueError, match=r"unknown EnvConfig key\(s\) \['bogus'\]"):
         env_lib.EnvConfig.from_dict({"bogus": 1})
     with pytest.raises(ValueError, match="EnvConfig.pd_p_nm_per_rad"):
@@ -305,9 +305,10 @@ def test_config_errors_are_clear():
         train_lib.TrainConfig.from_dict({"run": {"steps": 10}})
     with pytest.raises(ValueError, match="td3.action_scale"):
         train_lib.TrainConfig.from_dict({"env": {"normalized_actions": True}})
-    # The entry point fails before building or compiling anything.
-    with pytest.raises(ValueError, match="bogus"):
+    # The entry point fails before building or compiling anything: one line, exit code 2.
+    with pytest.raises(SystemExit) as stop:
         train_lib.main(["--config", '{"env": {"bogus": 1}}'])
+    assert stop.value.code == 2 and "bogus" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError, match="known names"):
         train_lib.load_config("no_such_config")
     for name in ("cpu", "gpu", "paper", "best"):
