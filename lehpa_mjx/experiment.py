@@ -40,6 +40,7 @@ import math
 import os
 import pathlib
 import sys
+import threading
 import time
 from typing import Optional
 
@@ -137,6 +138,20 @@ def _mean_std(values) -> dict:
             "min": float(v.min()), "max": float(v.max()), "values": v.tolist()}
 
 
+def _in_background(fn, *args, **kwargs) -> concurrent.futures.Future:
+    """fn(*args, **kwargs) in a daemon thread: Ctrl-C in the main thread ends the process
+    at once instead of waiting minutes for a compile there (a pool's worker is joined)."""
+    future = concurrent.futures.Future()
+
+    def work():
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as err:  # handed to whoever waits on the result
+            future.set_exception(err)
+    threading.Thread(target=work, daemon=True).start()
+    return future
+
+
 def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: int = 3,
         time_budget_s: float = 480.0, max_env_steps: Optional[int] = None,
         eval_every_s: float = 15.0, eval_cycles: int = constants.EVAL_CYCLES, progress: bool = False,
@@ -168,11 +183,11 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
     abstract_params = eval_params(jax.eval_shape(init, keys))
     # The passive/oracle sweep and the evaluation's compile run in threads beside the
     # training's compile (XLA compiles release the GIL): minutes of wall clock on a GPU.
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=2)
-    baseline_future = pool.submit(protocol.run_sweep, None, config.env, cycles=eval_cycles,
-                                  model=env.model)
-    sweep_future = pool.submit(lambda: policy_sweep.lower(abstract_params).compile())
-    pool.shutdown(wait=False)
+    baseline_future = _in_background(protocol.run_sweep, None, config.env, cycles=eval_cycles,
+                                     model=env.model)
+    sweep_future = _in_background(lambda: policy_sweep.lower(abstract_params).compile())
+    print("compiling the training step, the evaluation sweep and the passive/oracle sweep...",
+          flush=True)
     ts = init(keys)
 
     def passive_and_oracle():
@@ -243,6 +258,8 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
                 record(ts, evals, wall())
                 last_eval_wall = wall()
     except KeyboardInterrupt:
+        if env_steps == 0:  # still compiling the first chunk: nothing trained
+            raise
         stopped_by = "interrupted (Ctrl-C)"
         tqdm.tqdm.write("interrupted: evaluating and writing what there is")
     finally:
@@ -383,11 +400,15 @@ def main(argv=None):
         return 2
     print(f"config {name}: {config.description}; {args.seeds} seeds x {config.td3.num_envs} envs on "
           f"{jax.devices()[0].device_kind}; budget {args.time_budget_s:.0f} s", flush=True)
-    summary = run(config, args.out, name=name, seeds=args.seeds, time_budget_s=args.time_budget_s,
-                  max_env_steps=args.max_env_steps, eval_every_s=args.eval_every_s, eval_cycles=args.eval_cycles,
-                  progress=args.progress,
-                  command="python -m lehpa_mjx.experiment " + " ".join(
-                      argv if argv is not None else sys.argv[1:]))
+    try:
+        summary = run(config, args.out, name=name, seeds=args.seeds, time_budget_s=args.time_budget_s,
+                      max_env_steps=args.max_env_steps, eval_every_s=args.eval_every_s,
+                      eval_cycles=args.eval_cycles, progress=args.progress,
+                      command="python -m lehpa_mjx.experiment " + " ".join(
+                          argv if argv is not None else sys.argv[1:]))
+    except KeyboardInterrupt:  # Ctrl-C once training runs is handled inside `run`
+        print("interrupted before the first training step: nothing to save", file=sys.stderr)
+        return 130
     sel = summary["selected"]["global_ratio"]
     fin = summary["final"]["global_ratio"] if summary["final"] else {"mean": math.nan, "std": math.nan}
     print(f"lambda* selected {sel['mean']:.3f} +- {sel['std']:.3f} (seeds {sel['values']}), final "

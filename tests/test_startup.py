@@ -52,3 +52,28 @@ def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
     assert out.returncode == 2
     assert out.stderr.strip().startswith("error: unknown TD3Config key(s) ['num_envz']")
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_ctrl_c_while_compiling_exits_at_once(tmp_path):
+    """Ctrl-C during the first compile: a one-line message and exit code 130 within
+    seconds (the landed code waited for the background sweep's compile, minutes on
+    the CPU, and printed a traceback)."""
+    import signal
+    import time
+
+    config = '{"td3": {"preset": "smoke", "num_envs": 4, "warmup_steps": 8}, "run": {"chunk_iterations": 4}}'
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lehpa_mjx.experiment", "--config", config, "--seeds", "1",
+         "--time-budget-s", "60", "--out", str(tmp_path / "run")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+        env={**os.environ, compile_cache.ENV_VAR: "off"})
+    for line in proc.stdout:  # wait for the compile phase
+        if line.startswith("compiling the training step"):
+            break
+    time.sleep(1.0)
+    sent = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert time.perf_counter() - sent < 15
+    assert proc.returncode == 130, err
+    assert "nothing to save" in err and "Traceback" not in err
