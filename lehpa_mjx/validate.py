@@ -247,26 +247,27 @@ def substep_signals(model, infos, periods_s, cycles: int) -> dict:
     return out
 
 
-def controlled_oscillation(policy_spec: str, cycles: int = 2,
-                           speeds_kmh=constants.EVAL_SPEEDS_KMH) -> dict:
+def controlled_oscillation(policy_spec: str, cycles: int = 2, speeds_kmh=constants.EVAL_SPEEDS_KMH,
+                           wearer=model_lib.Wearer()) -> dict:
     """The oscillation measures under the oracle and an exported policy (and passive
-    mode, from the same starts), per substep over the eval sweep's measurement window
-    at every speed: {controller: {"oscillation_foot_bw": [...], "oscillation_hei": [...]}}."""
+    mode, from the same starts), per substep over the eval sweep's measurement window:
+    {controller: {"oscillation": [per speed {"foot_bw": (2,), "hei": {component: N}}],
+    "terminated": [per speed]}}."""
     from lehpa_mjx.eval import __main__ as eval_cli, protocol
 
     policy_fn, identity, env_dict = eval_cli.load_policy(policy_spec)
-    result = protocol.run_sweep(policy_fn, env_lib.EnvConfig.from_dict(env_dict), tuple(speeds_kmh), cycles)
+    model = physics.CoupledModel(wearer)
+    result = protocol.run_sweep(policy_fn, env_lib.EnvConfig.from_dict(env_dict), tuple(speeds_kmh), cycles,
+                                model=model)
     substeps = result.hei.shape[2] // result.measured.shape[1]
-    weight_n = physics.CoupledModel().weight_n
     out = {"policy": identity, "speeds_kmh": list(speeds_kmh)}
     for k, name in enumerate(result.controllers):
         rows = []
         for i in range(len(speeds_kmh)):
             window = np.repeat(result.measured[i], substeps)
-            dt = constants.PHYSICS_DT_S
-            rows.append({"foot_bw": oscillation(result.grf_n[k, i][window] / weight_n, dt).tolist(),
+            rows.append({"foot_bw": oscillation(result.grf_n[k, i][window] / model.weight_n, model.dt).tolist(),
                          "hei": dict(zip(constants.HEI_COMPONENTS,
-                                         oscillation(result.hei[k, i][window], dt).tolist()))})
+                                         oscillation(result.hei[k, i][window], model.dt).tolist()))})
         out[name] = {"oscillation": rows, "terminated": result.terminated[k].tolist()}
     return out
 
@@ -462,7 +463,7 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
         "geometry": geometry_check(wearer),
     }
     if policy_spec:
-        report["controlled"] = controlled_oscillation(policy_spec, speeds_kmh=speeds_kmh)
+        report["controlled"] = controlled_oscillation(policy_spec, speeds_kmh=speeds_kmh, wearer=wearer)
     report["bounds"] = check_bounds(report)
     report["wall_clock_s"] = time.time() - start
     report["device"] = jax.devices()[0].device_kind
