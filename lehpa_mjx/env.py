@@ -296,12 +296,11 @@ class ExoEnv(brax_base.Env):
         metrics = {k: zero for k in _METRIC_KEYS}
         metrics.update(self._state_metrics(phys, hei, gap))
         info = {"truncation": zero, "hei_sq_mean": hei ** 2}
+        n = self.config.substeps_per_step
         if self.config.record_substep_hei:  # the same pytree as `step`'s
-            n = self.config.substeps_per_step
             info["hei_substeps"] = jnp.broadcast_to(hei, (n, hei.shape[0]))
             info["grf_substeps"] = jnp.zeros((n, 2), jnp.float32)
         if self.config.record_substep_physics:
-            n = self.config.substeps_per_step
             info["physics_substeps"] = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), phys)
             shapes = jax.eval_shape(self.model.substep, phys, jnp.zeros(self.action_size))[1]
             info["substep_info"] = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), shapes)

@@ -408,7 +408,11 @@ def main(argv=None):
                           argv if argv is not None else sys.argv[1:]))
     except KeyboardInterrupt:  # Ctrl-C once training runs is handled inside `run`
         print("interrupted before the first training step: nothing to save", file=sys.stderr)
-        return 130
+        sys.stdout.flush()
+        sys.stderr.flush()
+        # Not a normal shutdown: tearing down a daemon thread inside an XLA compile can
+        # abort the interpreter ("FATAL: exception not rethrown").
+        os._exit(130)
     sel = summary["selected"]["global_ratio"]
     fin = summary["final"]["global_ratio"] if summary["final"] else {"mean": math.nan, "std": math.nan}
     print(f"lambda* selected {sel['mean']:.3f} +- {sel['std']:.3f} (seeds {sel['values']}), final "

@@ -67,8 +67,8 @@ def main(argv=None):
     env_config = env_lib.EnvConfig.from_dict(env_dict)
     start = time.time()
     print(f"compiling and running the sweep ({len(args.speeds)} speeds x "
-          f"{2 if args.policy in BUILTIN else 3} controllers, {args.cycles} cycles each; "
-          f"a second run loads the compiled sweep from the cache)...", file=sys.stderr, flush=True)
+          f"{2 if args.policy in BUILTIN else 3} controllers, {args.cycles} cycles each)...",
+          file=sys.stderr, flush=True)
     result = protocol.run_sweep(policy_fn, env_config, tuple(args.speeds), args.cycles)
     elapsed = time.time() - start
 
