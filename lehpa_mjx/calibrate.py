@@ -68,7 +68,7 @@ class StrideKinematics:
 
     def __init__(self, n_phases: int = N_PHASES):
         stride = gait.stride_data()
-        series = gait.load_reference_gait()
+        series = gait.load_reference_gait(corrected=False)  # the data as measured
         self.phase = np.arange(n_phases) / n_phases
         self.angles = np.asarray(gait.angles_at_phase(series, jnp.asarray(self.phase, jnp.float32)), np.float64)
         names, ik = gait.read_mot(constants.GAIT_DIR / gait.IK_FILE)

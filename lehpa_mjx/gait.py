@@ -32,10 +32,15 @@ time, the stride length fixed: speed = stride length / T
 (constants.speed_kmh_from_period, the wearer's stride model.Wearer.stride_length_m),
 phase = phase0 + t / T.
 
+The reference is the IK angles' series plus a small correction of the leg angles
+(models/gait/reference_correction.json, `python -m lehpa_mjx.reconcile`) that makes
+them consistent with this model's segments and subject01's ground forces.
+
 Run `python -m lehpa_mjx.gait --out DIR` for DIR/reference_gait.png.
 """
 
 import argparse
+import json
 import pathlib
 from typing import NamedTuple
 
@@ -51,6 +56,7 @@ NUM_JOINTS = len(JOINT_NAMES)
 
 IK_FILE = "subject01_walk_IK.mot"
 GRF_FILE = "subject01_walk_grf.mot"
+CORRECTION_PATH = constants.GAIT_DIR / "reference_correction.json"  # lehpa_mjx.reconcile
 
 # The sign mapping, the one place: model angle = sign * OpenSim coordinate
 # + tilt_coeff * mean(pelvis_tilt over the stride), degrees before conversion.
@@ -220,10 +226,35 @@ def fit_series(phase, angles_rad, n_harmonics: int) -> GaitSeries:
     )
 
 
-def load_reference_gait(n_harmonics: int = DEFAULT_HARMONICS, ik_path=None, grf_path=None) -> GaitSeries:
-    """The reference gait series fitted to the first right stride of the data files."""
+def load_reference_gait(n_harmonics: int = DEFAULT_HARMONICS, ik_path=None, grf_path=None,
+                        corrected: bool = True) -> GaitSeries:
+    """The reference gait series fitted to the first right stride of the data files,
+    plus, for subject01's own files and `corrected`, the reconciled correction of the
+    leg angles (CORRECTION_PATH; its harmonics up to `n_harmonics`)."""
     stride = stride_data(ik_path, grf_path)
-    return fit_series(stride.phase, stride.angles_rad, n_harmonics)
+    series = fit_series(stride.phase, stride.angles_rad, n_harmonics)
+    if corrected and ik_path is None and grf_path is None and CORRECTION_PATH.exists():
+        series = add_correction(series, json.loads(CORRECTION_PATH.read_text()))
+    return series
+
+
+def add_correction(series: GaitSeries, correction: dict) -> GaitSeries:
+    """`series` plus a correction of some joints ({"joints", "mean_rad", "cos_rad" (H, J),
+    "sin_rad" (H, J)}, as lehpa_mjx.reconcile writes it), harmonics beyond the
+    series' dropped."""
+    try:
+        columns = [JOINT_NAMES.index(j) for j in correction["joints"]]
+        h = min(series.n_harmonics, len(correction["cos_rad"]))
+        mean = np.zeros(NUM_JOINTS)
+        cos, sin = np.zeros((series.n_harmonics, NUM_JOINTS)), np.zeros((series.n_harmonics, NUM_JOINTS))
+        mean[columns] = correction["mean_rad"]
+        cos[:h, columns] = np.asarray(correction["cos_rad"])[:h]
+        sin[:h, columns] = np.asarray(correction["sin_rad"])[:h]
+    except (KeyError, ValueError, TypeError) as e:
+        raise ValueError(f"malformed gait correction ({e!r}); regenerate it with `python -m lehpa_mjx.reconcile`")
+    dtype = series.mean.dtype
+    return GaitSeries(mean=series.mean + jnp.asarray(mean, dtype), cos=series.cos + jnp.asarray(cos, dtype),
+                      sin=series.sin + jnp.asarray(sin, dtype))
 
 
 def fit_rms_error_rad(series: GaitSeries, stride: StrideData, raw: bool = False) -> np.ndarray:

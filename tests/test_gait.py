@@ -213,3 +213,26 @@ def test_read_mot_rejects_missing_endheader(tmp_path):
     path.write_text("version=1\ntime\ta\n0\t1\n")
     with pytest.raises(ValueError, match="endheader"):
         gait.read_mot(path)
+
+
+def test_reference_is_the_data_plus_a_small_committed_correction():
+    """load_reference_gait is the IK series plus the reconciled correction of the leg
+    angles (models/gait, lehpa_mjx.reconcile): the trunk untouched, each leg angle
+    moved by at most a few degrees; add_correction adds by hand-checkable terms and
+    refuses a malformed correction by name."""
+    raw = gait.load_reference_gait(corrected=False)
+    phase = jnp.arange(400) / 400
+    moved = np.rad2deg(np.asarray(gait.angles_at_phase(gait.load_reference_gait(), phase)
+                                  - gait.angles_at_phase(raw, phase)))
+    assert np.abs(moved[:, J("trunk_pitch")]).max() == 0.0
+    rms = np.sqrt(np.mean(moved[:, 1:] ** 2, 0))
+    assert 0.5 < rms.max() and np.all(rms < 4.0), rms.round(2)
+    assert np.abs(moved[:, 1:]).max() < 10.0
+    by_hand = {"joints": ["hip_r", "knee_l"], "mean_rad": [0.1, 0.0], "cos_rad": [[0.0, 0.2]], "sin_rad": [[0.0, 0.0]]}
+    added = gait.add_correction(raw, by_hand)
+    delta = np.asarray(gait.angles_at_phase(added, jnp.array([0.0, 0.25])) - gait.angles_at_phase(raw, jnp.array([0.0, 0.25])))
+    np.testing.assert_allclose(delta[:, J("hip_r")], [0.1, 0.1], atol=1e-6)
+    np.testing.assert_allclose(delta[:, J("knee_l")], [0.2, 0.0], atol=1e-6)
+    assert np.abs(np.delete(delta, [J("hip_r"), J("knee_l")], axis=1)).max() < 1e-6
+    with pytest.raises(ValueError, match="reconcile"):
+        gait.add_correction(raw, {"joints": ["elbow"], "mean_rad": [0.0]})

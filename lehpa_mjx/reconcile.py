@@ -1,0 +1,387 @@
+"""Reference joint angles reconciled with subject01's ground forces (SPEC §5 fidelity).
+
+The human's joints follow the reference gait exactly and the ground is stiff (the
+paper's 2e4 N/m per point, 4e5 N/m under a flat foot), so a millimetre by which
+the angles and this model's segments disagree costs 0.1-0.4 body weights (BW).
+Subject01's IK angles (markers, another model's segments) are not consistent to
+that: with them the feet fight through the ground in double support (+-0.6 BW
+horizontally) and the pair's vertical force peaks at 1.93 BW (measured 1.29).
+
+As OpenSim's residual reduction (RRA) adjusts measured kinematics to measured
+forces, this fit adds a small smooth correction dq(phase) to the six leg angles
+(a Fourier series of the reference's harmonics) and solves, with it, for the
+root's trajectory over one stride at subject01's period, on the default wearer:
+  * the ground law of the simulation (physics.CoupledModel.ground_forces, taken
+    quasi-statically on the phase grid) gives each exo foot subject01's measured
+    vertical and horizontal force, scaled to the pair's weight;
+  * Newton for the pair: ground forces + weight = mass x centre-of-mass acceleration;
+  * a swinging foot clears the floor by SWING_CLEARANCE_M;
+  * dq stays small (a prior of PRIOR_SCALE_RAD per coefficient, stiffer for the
+    higher harmonics).
+The exo lags the wearer through the HEI springs (a fraction of a mm at the feet,
+a few mm at its centre of mass); an outer loop simulates the corrected gait,
+measures those offsets, and refits with them (`--iterations`).
+
+`python -m lehpa_mjx.reconcile --out DIR` writes DIR/reference_correction.json
+(the correction, which `gait.load_reference_gait` adds when it is in models/gait:
+`--install` puts it there) and DIR/reconciliation.json (the fit, its residuals and
+the simulated GRF measures after each iteration).
+"""
+
+import argparse
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from scipy import optimize
+
+from lehpa_mjx import constants, gait, physics, validate
+
+N_PHASES = 400  # collocation grid over one stride
+ROOT_HARMONICS = 24  # of the root trajectory (the correction uses the reference's)
+SWING_CLEARANCE_M = 0.004
+PRIOR_SCALE_RAD = np.deg2rad(1.0)
+PRIOR_WEIGHT = 1.5
+HARMONIC_PRIOR_SLOPE = 0.3  # the k-th harmonic's prior is (1 + 0.3 k) times stiffer
+# Residual scales, fractions of the pair's weight.
+NEWTON_SCALE_BW, VERTICAL_SCALE_BW, HORIZONTAL_SCALE_BW = 0.01, 0.03, 0.02
+CLEARANCE_SCALE_M = 0.001
+# No knee straighter than the data's own straightest (subject01 reaches 5.2 deg of
+# hyperextension): a longer leg is the cheap way to fix a height, and a wrong one.
+KNEE_LIMIT_SCALE_RAD = np.deg2rad(0.1)
+# Square roots of small forces, so that lift-off and touchdown come when the data's
+# do (the stance fraction counts a foot as loaded above gait.CONTACT_THRESHOLD_N).
+ROOT_FORCE_FLOOR_N, ROOT_FORCE_SCALE = 25.0, 0.5
+SIMULATED_CYCLES = 4  # the last is measured
+UNLOADED_N = 1.0  # a measured foot force below this is swing
+LEG_JOINTS = gait.JOINT_NAMES[1:]  # hips, knees, ankles; the trunk pitch is kept
+
+
+class StrideFit:
+    """The collocation problem on one stride: unknowns, residuals, and what they give."""
+
+    def __init__(self, model: physics.CoupledModel, period_s: float, series: gait.GaitSeries):
+        self.model, self.period_s, self.series = model, period_s, series
+        self.n_harmonics = series.n_harmonics
+        self.phase = np.arange(N_PHASES) / N_PHASES
+        self.q_reference = np.asarray(gait.angles_at_phase(series, jnp.asarray(self.phase, jnp.float32)), np.float64)
+        w = 2 * np.pi * np.arange(1, self.n_harmonics + 1)
+        self.cos_q, self.sin_q = np.cos(self.phase[:, None] * w), np.sin(self.phase[:, None] * w)
+        wr = 2 * np.pi * np.arange(1, ROOT_HARMONICS + 1)
+        self.cos_r, self.sin_r = np.cos(self.phase[:, None] * wr), np.sin(self.phase[:, None] * wr)
+        self.weight_n = model.weight_n
+        self.mass_kg = model.weight_n / constants.GRAVITY_M_PER_S2
+        measured = validate.on_grid(validate.measured_forces(), N_PHASES)
+        self.target_vertical_n = measured.vertical_bw * self.weight_n  # (N, 2 feet)
+        self.target_horizontal_n = measured.horizontal_bw * self.weight_n
+        self.swing = self.target_vertical_n < UNLOADED_N
+        self.knees = [gait.JOINT_NAMES.index(f"knee_{side}") for side in constants.SIDES]
+        self.straightest_knee_rad = self.q_reference[:, self.knees].min()
+        self.frequency = np.fft.rfftfreq(N_PHASES, d=1.0 / N_PHASES)  # harmonics of the stride
+        self.n_correction = len(LEG_JOINTS) * (1 + 2 * self.n_harmonics)
+        self.n_unknowns = self.n_correction + 2 * ROOT_HARMONICS + (1 + 2 * ROOT_HARMONICS) + 1
+        # The exo's lag behind the wearer, measured in simulation (outer loop).
+        self.site_offset_m = np.zeros((N_PHASES, model.n_contact, 2))
+        self.com_offset_m = np.zeros((N_PHASES, 2))
+        self._human, self._exo = mujoco.MjData(model.mj_human), mujoco.MjData(model.mj_exo)
+        self._ground = jax.jit(self._ground_over_stride)
+
+    # --- pieces ---------------------------------------------------------------
+    def time_derivative(self, y, order: int = 1):
+        """d^order y / dt^order of a periodic signal on the grid (axis 0), spectrally."""
+        factor = (2j * np.pi * self.frequency / self.period_s) ** order
+        spectrum = np.fft.rfft(y, axis=0) * factor.reshape((-1,) + (1,) * (y.ndim - 1))
+        return np.fft.irfft(spectrum, n=N_PHASES, axis=0)
+
+    def low_pass(self, y):
+        """y (axis 0 on the grid) without harmonics above ROOT_HARMONICS."""
+        keep = (self.frequency <= ROOT_HARMONICS).reshape((-1,) + (1,) * (y.ndim - 1))
+        return np.fft.irfft(np.fft.rfft(y, axis=0) * keep, n=N_PHASES, axis=0)
+
+    def unpack(self, v):
+        """(correction coefficients (6, 1 + 2H), angles (N, 7), root x (N,), root z (N,), speed m/s)."""
+        h = self.n_harmonics
+        a = v[:self.n_correction].reshape(len(LEG_JOINTS), 1 + 2 * h)
+        q = self.q_reference.copy()
+        q[:, 1:] += a[:, :1].T + self.cos_q @ a[:, 1:h + 1].T + self.sin_q @ a[:, h + 1:].T
+        b = v[self.n_correction:]
+        hr = ROOT_HARMONICS
+        speed = b[-1]
+        root_x = self.cos_r @ b[:hr] + self.sin_r @ b[hr:2 * hr] + speed * self.period_s * self.phase
+        c = b[2 * hr:-1]
+        root_z = c[0] + self.cos_r @ c[1:hr + 1] + self.sin_r @ c[hr + 1:]
+        return a, q, root_x, root_z, speed
+
+    def pack_root(self, root_x, root_z, speed):
+        """Root unknowns from a trajectory on the grid (least squares on the basis)."""
+        periodic_x = root_x - speed * self.period_s * self.phase
+        basis = np.concatenate([self.cos_r, self.sin_r], 1)
+        bx = np.linalg.lstsq(basis, periodic_x - periodic_x.mean(), rcond=None)[0]
+        bz = np.linalg.lstsq(np.concatenate([np.ones((N_PHASES, 1)), basis], 1), root_z, rcond=None)[0]
+        return np.concatenate([bx, bz, [speed]])
+
+    def kinematics(self, q):
+        """Contact sites (N, n_contact, 2) and the pair's centre of mass (N, 2), both
+        relative to the root slides at zero, exo in the wearer's pose plus its lag."""
+        m = self.model
+        sites = np.zeros((N_PHASES, m.n_contact, 2))
+        com = np.zeros((N_PHASES, 2))
+        for k in range(N_PHASES):
+            self._human.qpos[:] = 0.0
+            self._human.qpos[2:] = q[k]
+            self._exo.qpos[:] = 0.0
+            self._exo.qpos[2:] = q[k]
+            mujoco.mj_kinematics(m.mj_human, self._human)
+            mujoco.mj_kinematics(m.mj_exo, self._exo)
+            sites[k] = self._exo.site_xpos[m.contact_site_ids][:, [0, 2]]
+            weighted = ((m.mj_human.body_mass[:, None] * self._human.xipos).sum(0)
+                        + (m.mj_exo.body_mass[:, None] * self._exo.xipos).sum(0))
+            com[k] = weighted[[0, 2]] / self.mass_kg
+        return sites + self.site_offset_m, com + self.com_offset_m
+
+    def _ground_over_stride(self, pos, vel, previous_z, stride_m):
+        """The simulation's ground law at each grid phase, two strides round so that
+        the friction anchors are periodic (shifted back one stride at each wrap); a
+        point that touches down between two samples anchors where it crossed the
+        floor. Returns (normal, friction) (N, n)."""
+        def step(anchor, k):
+            i = k % N_PHASES
+            wrap = jnp.where(i == 0, stride_m, 0.0)
+            anchor = anchor - wrap
+            p, v, z_before = pos[i], vel[i], previous_z[i]
+            x_before = pos[(k - 1) % N_PHASES, :, 0] - wrap
+            touchdown = (p[:, 1] < 0) & (z_before >= 0)
+            s = z_before / jnp.where(touchdown, z_before - p[:, 1], 1.0)
+            anchor = jnp.where(touchdown, x_before + s * (p[:, 0] - x_before), anchor)
+            forces = self.model.ground_forces(p, v, anchor)
+            return forces.anchor_x, (forces.normal, forces.friction)
+        _, (normal, friction) = jax.lax.scan(step, pos[-1, :, 0], jnp.arange(2 * N_PHASES))
+        return normal[N_PHASES:], friction[N_PHASES:]
+
+    def ground(self, sites, root_x, root_z, speed):
+        """Per-point normal and friction forces (N, n_contact) along the stride."""
+        drift = speed * self.period_s * self.phase
+        x = sites[..., 0] + root_x[:, None]
+        z = sites[..., 1] + root_z[:, None]
+        velocity = np.stack([self.time_derivative(x - drift[:, None]) + speed, self.time_derivative(z)], -1)
+        # float64: the fit differentiates by finite steps of 0.1 mm against metres.
+        with jax.enable_x64():
+            f64 = lambda y: jnp.asarray(y, jnp.float64)
+            normal, friction = self._ground(f64(np.stack([x, z], -1)), f64(velocity), f64(np.roll(z, 1, 0)),
+                                            f64(speed * self.period_s))
+            return np.asarray(normal), np.asarray(friction)
+
+    # --- the problem ------------------------------------------------------------
+    def evaluate(self, v) -> dict:
+        a, q, root_x, root_z, speed = self.unpack(v)
+        sites, com = self.kinematics(q)
+        normal, friction = self.ground(sites, root_x, root_z, speed)
+        vertical, horizontal = self.model.foot_totals(normal), self.model.foot_totals(friction)
+        com_accel = self.time_derivative(com + np.stack([root_x - speed * self.period_s * self.phase, root_z], 1), 2)
+        newton = (np.stack([horizontal.sum(1), vertical.sum(1) - self.weight_n], 1) - self.mass_kg * com_accel)
+        z = sites[..., 1] + root_z[:, None]
+        lowest = np.stack([z[:, :self.model.n_contact // 2].min(1), z[:, self.model.n_contact // 2:].min(1)], 1)
+        return dict(coefficients=a, q=q, root_x=root_x, root_z=root_z, speed=speed, vertical_n=vertical,
+                    horizontal_n=horizontal, newton_n=newton, lowest_m=lowest)
+
+    def residuals(self, v):
+        e = self.evaluate(v)
+        h = self.n_harmonics
+        stiffer = 1 + HARMONIC_PRIOR_SLOPE * np.concatenate([[0.0], np.arange(1, h + 1), np.arange(1, h + 1)])
+        w = self.weight_n
+        return np.concatenate([
+            (np.where(self.swing, np.minimum(e["lowest_m"] - SWING_CLEARANCE_M, 0.0), 0.0) / CLEARANCE_SCALE_M).ravel(),
+            (np.minimum(e["q"][:, self.knees] - self.straightest_knee_rad, 0.0) / KNEE_LIMIT_SCALE_RAD).ravel(),
+            (e["newton_n"] / (NEWTON_SCALE_BW * w)).ravel(),
+            ((e["vertical_n"] - self.target_vertical_n) / (VERTICAL_SCALE_BW * w)).ravel(),
+            ((e["horizontal_n"] - self.target_horizontal_n) / (HORIZONTAL_SCALE_BW * w)).ravel(),
+            ((np.sqrt(np.maximum(e["vertical_n"], 0.0) + ROOT_FORCE_FLOOR_N)
+              - np.sqrt(self.target_vertical_n + ROOT_FORCE_FLOOR_N)) / ROOT_FORCE_SCALE).ravel(),
+            (PRIOR_WEIGHT * e["coefficients"] / PRIOR_SCALE_RAD * stiffer[None]).ravel()])
+
+    def solve(self, v0, max_evaluations: int):
+        scale = np.concatenate([np.full(self.n_correction, 0.5 * PRIOR_SCALE_RAD),
+                                np.full(self.n_unknowns - self.n_correction - 1, 0.002), [0.01]])
+        return optimize.least_squares(self.residuals, v0, x_scale=scale, max_nfev=max_evaluations, diff_step=1e-4)
+
+    def coefficients(self, correction: dict):
+        """The correction unknowns of a correction dict (the inverse of `correction`)."""
+        h = self.n_harmonics
+        a = np.zeros((len(LEG_JOINTS), 1 + 2 * h))
+        a[:, 0] = correction["mean_rad"]
+        a[:, 1:h + 1] = np.asarray(correction["cos_rad"]).T
+        a[:, h + 1:] = np.asarray(correction["sin_rad"]).T
+        return a.ravel()
+
+    def correction(self, v) -> dict:
+        """The correction in the form gait.add_correction reads (and the file holds)."""
+        a = self.unpack(v)[0]
+        h = self.n_harmonics
+        return {"joints": list(LEG_JOINTS), "n_harmonics": h, "period_s": self.period_s,
+                "mean_rad": a[:, 0].tolist(), "cos_rad": a[:, 1:h + 1].T.tolist(), "sin_rad": a[:, h + 1:].T.tolist()}
+
+
+def passive_rollout(model: physics.CoupledModel, series: gait.GaitSeries, period_s: float, cycles: int):
+    """Passive run from right heel strike with the reference `series`: per substep the
+    exo qpos, the human root and the SubstepInfo (host arrays)."""
+    original = model.gait
+
+    def run(series):
+        model.gait = series  # traced: the rollout reads the series from the model
+        state = model.reset(jnp.zeros(()), jnp.asarray(period_s, jnp.float32))
+
+        def body(s, _):
+            s_next, info = model.substep(s, jnp.zeros(len(constants.ACTION_JOINTS)))
+            return s_next, (s.exo_qpos, s.human_root_pos, info)
+        return jax.lax.scan(body, state, None, length=int(np.ceil(cycles * period_s / model.dt)))[1]
+
+    try:
+        return jax.tree.map(np.asarray, jax.jit(run)(series))
+    finally:
+        model.gait = original
+
+
+def measured_lag(fit: StrideFit, q, exo_qpos, human_root):
+    """The exo's lag behind the wearer's pose over the last simulated cycle, on the
+    grid: contact sites (N, n, 2) and the pair's centre of mass (N, 2), low-passed."""
+    m = fit.model
+    k = np.round(((SIMULATED_CYCLES - 1) + fit.phase) * fit.period_s / m.dt).astype(int)
+    exo = mujoco.MjData(m.mj_exo)
+    sites, com = np.zeros((N_PHASES, m.n_contact, 2)), np.zeros((N_PHASES, 2))
+    offset = np.asarray(m.root_offset)
+    for i in range(N_PHASES):
+        poses = []
+        for qpos in (np.concatenate([human_root[k[i]] - offset, q[i]]), exo_qpos[k[i]]):
+            exo.qpos[:] = qpos
+            mujoco.mj_kinematics(m.mj_exo, exo)
+            poses.append((exo.site_xpos[m.contact_site_ids][:, [0, 2]].copy(),
+                          (m.mj_exo.body_mass[:, None] * exo.xipos).sum(0)[[0, 2]] / fit.mass_kg))
+        sites[i], com[i] = poses[1][0] - poses[0][0], poses[1][1] - poses[0][1]
+    return fit.low_pass(sites), fit.low_pass(com)
+
+
+def simulated_grf(model: physics.CoupledModel, info, period_s: float) -> dict:
+    """validate's GRF measures of a rollout's last cycle against subject01's."""
+    sim = validate.simulated_forces(model, info, period_s, SIMULATED_CYCLES)
+    return validate.grf_comparison(sim, validate.measured_forces())
+
+
+def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: dict = None, log=print) -> dict:
+    """Fit the correction (see the module docstring), from `start` (a correction, as
+    the file holds it) or from none; returns {"correction", "report"}, the correction
+    that of the iteration whose simulated GRF misses validate's bounds least."""
+    model = physics.CoupledModel()
+    period = validate.natural_period_s()
+    series = gait.load_reference_gait(corrected=False)
+    fit = StrideFit(model, period, series)
+    v_correction = np.zeros(fit.n_correction) if start is None else fit.coefficients(start)
+    first = series if start is None else gait.add_correction(series, start)
+    rollout = passive_rollout(model, first, period, SIMULATED_CYCLES)
+    history = [{"iteration": 0, "grf": _grf_summary(simulated_grf(model, rollout[2], period))}]
+    log(f"{'IK angles as measured' if start is None else 'start'}: {history[0]['grf']}")
+    # The root starts on its simulated trajectory.
+    root = rollout[1][-int(round(period / model.dt)) - 1:] - np.asarray(model.root_offset)
+    speed = float(root[-1, 0] - root[0, 0]) / period
+    grid = np.arange(len(root) - 1) / (len(root) - 1)
+    v = np.concatenate([v_correction, fit.pack_root(
+        np.interp(fit.phase, grid, root[:-1, 0] - root[0, 0]), np.interp(fit.phase, grid, root[:-1, 1]), speed)])
+    q = fit.unpack(v)[1]
+    best = (bound_excess(history[0]["grf"]), None, 0)
+    for it in range(1, iterations + 1):
+        clock = time.time()
+        fit.site_offset_m, fit.com_offset_m = measured_lag(fit, q, rollout[0], rollout[1])
+        solution = fit.solve(v, evaluations_per_fit)
+        v = solution.x
+        e = fit.evaluate(v)
+        q = e["q"]
+        rollout = passive_rollout(model, gait.add_correction(series, fit.correction(v)), period, SIMULATED_CYCLES)
+        correction = np.rad2deg(q - fit.q_reference)[:, 1:]
+        entry = {"iteration": it, "cost": float(solution.cost), "wall_clock_s": time.time() - clock,
+                 "fit_vertical_r": [_corr(e["vertical_n"][:, k], fit.target_vertical_n[:, k]) for k in range(2)],
+                 "fit_horizontal_r": [_corr(e["horizontal_n"][:, k], fit.target_horizontal_n[:, k]) for k in range(2)],
+                 "fit_newton_rms_bw": float(np.sqrt(np.mean(e["newton_n"] ** 2)) / fit.weight_n),
+                 "speed_m_per_s": float(e["speed"]),
+                 "correction_rms_deg": dict(zip(LEG_JOINTS, np.sqrt(np.mean(correction ** 2, 0)).tolist())),
+                 "correction_max_deg": dict(zip(LEG_JOINTS, np.abs(correction).max(0).tolist())),
+                 "grf": _grf_summary(simulated_grf(model, rollout[2], period))}
+        entry["bound_excess"] = bound_excess(entry["grf"])
+        history.append(entry)
+        if entry["bound_excess"] < best[0]:
+            best = (entry["bound_excess"], fit.correction(v), it)
+        log(f"iteration {it}: {entry['grf']} (correction RMS up to "
+            f"{max(entry['correction_rms_deg'].values()):.1f} deg, {entry['wall_clock_s']:.0f} s)")
+    if best[1] is None:
+        raise RuntimeError("no iteration improved on the start; nothing to write")
+    report = {"iterations": history, "kept_iteration": best[2],
+              "settings": {"n_phases": N_PHASES, "root_harmonics": ROOT_HARMONICS,
+                           "prior_scale_deg": float(np.rad2deg(PRIOR_SCALE_RAD)), "prior_weight": PRIOR_WEIGHT,
+                           "swing_clearance_m": SWING_CLEARANCE_M, "evaluations_per_fit": evaluations_per_fit,
+                           "started_from_a_correction": start is not None}}
+    return {"correction": best[1], "report": report}
+
+
+def bound_excess(grf: dict) -> float:
+    """How far a _grf_summary misses validate's GRF bounds: the sum of each miss over
+    its bound (0 when all hold)."""
+    b = {k: validate.BOUNDS[k] for k in ("vertical_r", "vertical_peak_error", "pair_max_bw",
+                                                  "stance_fraction_error", "double_support_fraction",
+                                                  "horizontal_r", "horizontal_peak_error")}
+    misses = ([max(0.0, 1 - r / b["vertical_r"]) for r in grf["vertical_r"]]
+              + [max(0.0, abs(e) / b["vertical_peak_error"] - 1) for e in grf["peak_error"]]
+              + [max(0.0, grf["pair_max_bw"] / b["pair_max_bw"] - 1),
+                 max(0.0, 1 - grf["double_support"] / b["double_support_fraction"])]
+              + [max(0.0, e / b["stance_fraction_error"] - 1) for e in grf["stance_fraction_error"]]
+              + [max(0.0, 1 - r / b["horizontal_r"]) for r in grf["horizontal_r"]]
+              + [max(0.0, abs(e) / b["horizontal_peak_error"] - 1) for e in grf["horizontal_peak_error"]])
+    return float(sum(misses))
+
+
+def _corr(a, b):
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def _grf_summary(grf: dict) -> dict:
+    """The issue's GRF measures, compact: per foot r, peak errors; the pair's maximum."""
+    feet = grf["feet"]
+    return {"vertical_r": [round(feet[f]["vertical_r"], 4) for f in feet],
+            "peak_error": [round(e, 3) for f in feet for e in feet[f]["peak_error"].values()],
+            "horizontal_r": [round(feet[f]["horizontal_r"], 4) for f in feet],
+            "horizontal_peak_error": [round(e, 3) for f in feet for e in feet[f]["horizontal_peak_error"].values()],
+            "stance_fraction": [round(feet[f]["stance_fraction_sim"], 3) for f in feet],
+            "stance_fraction_error": [round(abs(feet[f]["stance_fraction_sim"] - feet[f]["stance_fraction_measured"]), 3)
+                                      for f in feet],
+            "double_support": round(grf["double_support_sim"], 3), "pair_max_bw": round(grf["pair_max_bw_sim"], 3)}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=pathlib.Path, required=True)
+    parser.add_argument("--iterations", type=int, default=3, help="fit-then-simulate rounds (default 3)")
+    parser.add_argument("--evaluations", type=int, default=30, help="residual evaluations per fit (default 30)")
+    parser.add_argument("--start", type=pathlib.Path, help="a reference_correction.json to start from")
+    parser.add_argument("--install", action="store_true",
+                        help=f"also write the correction to {gait.CORRECTION_PATH} (the model's data)")
+    args = parser.parse_args(argv)
+    if args.iterations < 1:
+        parser.error("--iterations must be >= 1")
+    start = None
+    if args.start is not None:
+        try:
+            start = json.loads(args.start.read_text())
+        except (OSError, ValueError) as e:
+            parser.error(f"--start {args.start}: {e}")
+    result = reconcile(args.iterations, args.evaluations, start)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / gait.CORRECTION_PATH.name).write_text(json.dumps(result["correction"], indent=1))
+    (args.out / "reconciliation.json").write_text(json.dumps(result["report"], indent=2))
+    if args.install:
+        gait.CORRECTION_PATH.write_text(json.dumps(result["correction"], indent=1))
+    print(f"wrote {args.out}" + (f" and {gait.CORRECTION_PATH}" if args.install else ""))
+
+
+if __name__ == "__main__":
+    main()
