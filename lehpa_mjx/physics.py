@@ -89,6 +89,7 @@ class SubstepInfo:
     hei: jax.Array  # (11,) constants.HEI_COMPONENTS, N and N m, on the exo
     foot_hei_n: jax.Array  # (4, 2) heel_r, toe_r, heel_l, toe_l forces on the exo (x, z)
     contact_x: jax.Array  # (n_contact,) world x of the exo contact points
+    contact_z: jax.Array  # (n_contact,) world z (below 0: in the ground)
     contact_normal_n: jax.Array  # (n_contact,) normal ground force
     contact_friction_n: jax.Array  # (n_contact,) tangential ground force
     back_vertical_gap_m: jax.Array  # () exo back site z - human back site z
@@ -394,7 +395,7 @@ class CoupledModel:
         pos2 = points[:, [0, 2]]
         info = SubstepInfo(
             hei=self.hei_signals(d, point_force, joint_force), foot_hei_n=f_hei[5:],
-            contact_x=pos2[n_hei:, 0], contact_normal_n=normal,
+            contact_x=pos2[n_hei:, 0], contact_z=pos2[n_hei:, 1], contact_normal_n=normal,
             contact_friction_n=friction, back_vertical_gap_m=pos2[0, 1] - it.human_sites[0, 1],
             exo_pitch_rad=state.exo_qpos[self.pitch_dof], force_on_human_n=force_on_human)
         return new_state, info

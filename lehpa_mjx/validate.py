@@ -15,8 +15,10 @@ and figures:
     (`substeps.png`: one touchdown, every 0.5 ms substep);
   * a dt-halving table, 2 kHz against 4 kHz, at the five sweep speeds: RMS and
     maximum of the 11 HEI components and the vertical GRF peaks;
-  * the geometric check: with the reference joint angles, the two feet's
-    lowest sole points in the data's double support (`geometry.png`).
+  * the geometric check: the two exo feet's lowest sole points in the data's
+    double support, simulated (passive, subject01's period: the exo's own pose,
+    each foot sunk by its load) and, for the record, kinematic (the exo in the
+    wearer's reference pose) (`geometry.png`).
 With `--policy DIR` (an exported policy), the oscillation measures also under the
 oracle and that policy, over the eval sweep (`controlled` in the JSON).
 Every bound of the physics-fidelity issue is in `BOUNDS`; `validation.json`
@@ -317,13 +319,30 @@ def data_double_support(phase):
     return right & left
 
 
-def geometry_check(wearer=model_lib.Wearer()) -> dict:
-    phase, low = sole_heights(wearer)
-    ds = data_double_support(phase)
-    gap = low[:, 0] - low[:, 1]
-    return {"double_support_max_gap_m": float(np.abs(gap[ds]).max()),
-            "double_support_rms_gap_m": float(np.sqrt(np.mean(gap[ds] ** 2))),
-            "stature_m": wearer.stature_m}
+def simulated_sole_heights(model: physics.CoupledModel, info, period_s: float, cycles: int,
+                           n_phase: int = PHASE_GRID):
+    """Lowest contact point of each exo foot over the last simulated cycle, world z
+    (n_phase, 2) m, on the phase grid, from one environment's per-substep info."""
+    z = last_cycle(np.asarray(info.contact_z), period_s, model.dt, cycles)
+    per_foot = model.n_contact // 2
+    lowest = np.stack([z[:, :per_foot].min(1), z[:, per_foot:].min(1)], 1)
+    k = (np.arange(n_phase) * len(lowest)) // n_phase
+    return np.arange(n_phase) / n_phase, lowest[k]
+
+
+def geometry_check(wearer=model_lib.Wearer(), simulated=None) -> dict:
+    """Gaps between the feet's lowest sole points in the data's double support:
+    kinematic (sole_heights) and, given `simulated` = simulated_sole_heights(...),
+    simulated (the bound's measure)."""
+    out = {"stature_m": wearer.stature_m}
+    for name, (phase, low) in (("kinematic", sole_heights(wearer)), ("simulated", simulated)):
+        if low is None:
+            continue
+        ds = data_double_support(phase)
+        gap = low[:, 0] - low[:, 1]
+        out[f"{name}_max_gap_m"] = float(np.abs(gap[ds]).max())
+        out[f"{name}_rms_gap_m"] = float(np.sqrt(np.mean(gap[ds] ** 2)))
+    return out
 
 
 def check_bounds(report: dict) -> dict:
@@ -340,7 +359,7 @@ def check_bounds(report: dict) -> dict:
         "dt_rms_change": max(abs(v) for r in dt_rows for v in r["hei_rms_change"].values()),
         "dt_max_change": max(abs(v) for r in dt_rows for v in r["hei_max_change"].values()),
         "dt_grf_peak_change": max(abs(v) for r in dt_rows for v in r["grf_peak_change"]),
-        "double_support_height_gap_m": report["geometry"]["double_support_max_gap_m"],
+        "double_support_height_gap_m": report["geometry"]["simulated_max_gap_m"],
         "vertical_r": min(f["vertical_r"] for f in feet),
         "vertical_peak_error": max(abs(v) for f in feet for v in f["peak_error"].values()),
         "pair_max_bw": grf["pair_max_bw_sim"],
@@ -422,15 +441,19 @@ def plot_substeps(path, model, info, period_s: float, cycles: int):
     fig.savefig(path, dpi=110)
 
 
-def plot_geometry(path, wearer=model_lib.Wearer()):
+def plot_geometry(path, simulated, wearer=model_lib.Wearer()):
     phase, low = sole_heights(wearer)
+    sim_phase, sim_low = simulated
     ds = data_double_support(phase)
     fig = Figure(figsize=(10, 4))
     ax = fig.subplots()
-    ax.plot(100 * phase, 100 * low[:, 0], color="tab:green", label="right foot")
-    ax.plot(100 * phase, 100 * low[:, 1], color="tab:red", label="left foot")
-    ax.fill_between(100 * phase, 100 * low.min(), 100 * low.max(), where=ds, color="0.9", label="data's double support")
-    _over_cycle(fig, ax, "lowest sole point, relative to the hip [cm]", path)
+    for k, (side, color) in enumerate((("right", "tab:green"), ("left", "tab:red"))):
+        ax.plot(100 * sim_phase, 100 * sim_low[:, k], color=color, label=f"{side} foot, simulated (world z)")
+        ax.plot(100 * phase, 100 * (low[:, k] - low.min()), color=color, ls="--",
+                label=f"{side} foot, wearer's pose (relative to the hip, shifted)")
+    ax.fill_between(100 * phase, 100 * min(sim_low.min(), 0.0), 100 * (low.max() - low.min()), where=ds,
+                    color="0.9", label="data's double support")
+    _over_cycle(fig, ax, "lowest sole point [cm]", path)
 
 
 # --- the whole validation -----------------------------------------------------------
@@ -460,7 +483,7 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
         "substeps_natural": substep_signals(model, jax.tree.map(lambda x: x[:1], infos), [natural], cycles)[0],
         "substeps_2khz": substeps,
         "dt_halving": dt_table(substeps, substep_signals(fine, infos_fine, periods[1:], cycles)),
-        "geometry": geometry_check(wearer),
+        "geometry": geometry_check(wearer, simulated_sole_heights(model, natural_info, natural, cycles)),
     }
     if policy_spec:
         report["controlled"] = controlled_oscillation(policy_spec, speeds_kmh=speeds_kmh, wearer=wearer)
@@ -471,7 +494,7 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
     plot_grf(out_dir / "grf.png", sim, data)
     plot_com_accel(out_dir / "com_acceleration.png", sim, data)
     plot_substeps(out_dir / "substeps.png", model, natural_info, natural, cycles)
-    plot_geometry(out_dir / "geometry.png", wearer)
+    plot_geometry(out_dir / "geometry.png", simulated_sole_heights(model, natural_info, natural, cycles), wearer)
     return report
 
 

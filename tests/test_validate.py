@@ -57,30 +57,36 @@ def test_no_chatter_and_no_force_step_at_touchdown(model, natural):
     assert validate.oscillation(chatter[:, None], model.dt)[0] == pytest.approx(0.2, rel=0.05)
 
 
-def test_geometry_allows_double_support():
-    """With the reference angles, the two feet's lowest sole points stay within 1 cm
-    of each other through the data's double support (landed model: 2.9-5.3 cm)."""
-    check = validate.geometry_check()
-    assert check["double_support_max_gap_m"] < validate.BOUNDS["double_support_height_gap_m"]
+def test_geometry_allows_double_support(model, natural):
+    """In the data's double support the two exo feet's lowest sole points, simulated,
+    stay within 1 cm of each other (landed model: 2.9-5.3 cm apart, with the wearer's
+    pose)."""
+    period, info = natural
+    check = validate.geometry_check(simulated=validate.simulated_sole_heights(model, info, period, CYCLES))
+    assert check["simulated_max_gap_m"] < validate.BOUNDS["double_support_height_gap_m"]
+    assert check["kinematic_max_gap_m"] < 0.02
 
 
 def test_ground_reaction_force_against_subject01(model, natural):
-    """Passive GRF at subject01's stride period against the measured GRF. Stance and
-    double support meet the issue's bounds; r and the peaks are held at the levels
-    reached (validate.BOUNDS has the issue's stricter ones, not all met yet)."""
+    """Passive GRF at subject01's stride period against the measured GRF, every bound
+    of the physics-fidelity issue (IK angles as measured gave vertical r 0.91, peaks
+    +28 %, a 1.93 BW pair maximum, horizontal r 0.31 and peaks 4.8 x)."""
     period, info = natural
     grf = validate.grf_comparison(validate.simulated_forces(model, info, period, CYCLES),
                                   validate.measured_forces())
+    b = validate.BOUNDS
     for foot in grf["feet"].values():
-        assert abs(foot["stance_fraction_sim"] - foot["stance_fraction_measured"]) <= 0.03
-        assert foot["vertical_r"] > 0.88
-        assert max(abs(e) for e in foot["peak_error"].values()) < 0.35
-        # Peaks in the right half of the stance, at about the measured phase.
+        assert abs(foot["stance_fraction_sim"] - foot["stance_fraction_measured"]) <= b["stance_fraction_error"]
+        assert foot["vertical_r"] >= b["vertical_r"]
+        assert max(abs(e) for e in foot["peak_error"].values()) <= b["vertical_peak_error"]
+        assert foot["horizontal_r"] >= b["horizontal_r"]
+        assert max(abs(e) for e in foot["horizontal_peak_error"].values()) <= b["horizontal_peak_error"]
+        # Peaks at about the measured phase.
         for p in ("first", "second"):
             shift = foot["peaks_sim"][p]["phase"] - foot["peaks_measured"][p]["phase"]
-            assert abs((shift + 0.5) % 1.0 - 0.5) < 0.06  # phase is periodic
-    assert grf["double_support_sim"] >= 0.20
-    assert grf["pair_max_bw_sim"] < 2.1
+            assert abs((shift + 0.5) % 1.0 - 0.5) < 0.03  # phase is periodic
+    assert grf["double_support_sim"] >= b["double_support_fraction"]
+    assert grf["pair_max_bw_sim"] <= b["pair_max_bw"]
 
 
 def test_halving_dt_changes_little(model):
