@@ -310,6 +310,8 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
     rms_deg = np.rad2deg(fit_rms_error_rad(series, stride))
     fine = np.linspace(0.0, 1.0, 501)
     fitted_deg = np.rad2deg(np.asarray(angles_at_phase(series, jnp.asarray(fine, jnp.float32))))
+    reference = load_reference_gait(n_harmonics)  # with the reconciled correction, where there is one
+    reference_deg = np.rad2deg(np.asarray(angles_at_phase(reference, jnp.asarray(fine, jnp.float32))))
     data_deg = np.rad2deg(stride.angles_rad)
     pct, fine_pct = 100.0 * stride.phase, 100.0 * fine
     j = JOINT_NAMES.index
@@ -330,6 +332,7 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
             ax.axvline(100.0 * stride.events[name], color="0.5", lw=0.8, ls=":")
         for joint, color in curves:
             ax.plot(fine_pct, fitted_deg[:, j(joint)], color=color, lw=1.8)
+            ax.plot(fine_pct, reference_deg[:, j(joint)], color=color, lw=1.2, ls="--")
             ax.plot(pct, data_deg[:, j(joint)], "o", color=color, ms=2.8, alpha=0.55, mec="none")
         errors = ", ".join(f"{joint.split('_')[-1].upper()} {rms_deg[j(joint)]:.2f}" for joint, _ in curves)
         ax.set_title(f"{title}  (fit RMS error {errors} deg)" if len(curves) > 1
@@ -347,6 +350,7 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
     handles = [
         lines.Line2D([], [], color=right, lw=1.8, label="right leg"),
         lines.Line2D([], [], color=left, lw=1.8, label="left leg"),
+        lines.Line2D([], [], color="0.3", lw=1.2, ls="--", label="reconciled reference (lehpa_mjx.reconcile)"),
         lines.Line2D([], [], color="k", lw=1.8, label="trunk"),
         lines.Line2D([], [], color="0.4", lw=1.8, label=f"Fourier series, {series.n_harmonics} harmonics"),
         lines.Line2D([], [], color="0.4", ls="none", marker="o", ms=4, alpha=0.6,

@@ -15,7 +15,9 @@ root's trajectory over one stride at subject01's period, on the default wearer:
     quasi-statically on the phase grid) gives each exo foot subject01's measured
     vertical and horizontal force, scaled to the pair's weight;
   * Newton for the pair: ground forces + weight = mass x centre-of-mass acceleration;
-  * a swinging foot clears the floor by SWING_CLEARANCE_M;
+  * small forces match too (square roots), so that feet land and lift when the data's do;
+  * a swinging foot clears the floor by SWING_CLEARANCE_M, and no knee is straighter
+    than the data's straightest;
   * dq stays small (a prior of PRIOR_SCALE_RAD per coefficient, stiffer for the
     higher harmonics).
 The exo lags the wearer through the HEI springs (a fraction of a mm at the feet,
