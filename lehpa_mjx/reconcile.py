@@ -31,6 +31,7 @@ the simulated GRF measures after each iteration).
 """
 
 import argparse
+import copy
 import json
 import pathlib
 import time
@@ -229,22 +230,20 @@ class StrideFit:
 
 def passive_rollout(model: physics.CoupledModel, series: gait.GaitSeries, period_s: float, cycles: int):
     """Passive run from right heel strike with the reference `series`: per substep the
-    exo qpos, the human root and the SubstepInfo (host arrays)."""
-    original = model.gait
-
+    exo qpos, the human root and the SubstepInfo (host arrays). The series is an
+    argument of the program, so every iteration's is the same program (the
+    persistent compilation cache compiles it once)."""
     def run(series):
-        model.gait = series  # traced: the rollout reads the series from the model
-        state = model.reset(jnp.zeros(()), jnp.asarray(period_s, jnp.float32))
+        m = copy.copy(model)  # the same model reading the traced series
+        m.gait = series
+        state = m.reset(jnp.zeros(()), jnp.asarray(period_s, jnp.float32))
 
         def body(s, _):
-            s_next, info = model.substep(s, jnp.zeros(len(constants.ACTION_JOINTS)))
+            s_next, info = m.substep(s, jnp.zeros(len(constants.ACTION_JOINTS)))
             return s_next, (s.exo_qpos, s.human_root_pos, info)
         return jax.lax.scan(body, state, None, length=int(np.ceil(cycles * period_s / model.dt)))[1]
 
-    try:
-        return jax.tree.map(np.asarray, jax.jit(run)(series))
-    finally:
-        model.gait = original
+    return jax.tree.map(np.asarray, jax.jit(run)(series))
 
 
 def measured_lag(fit: StrideFit, q, exo_qpos, human_root):
@@ -312,12 +311,12 @@ def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: dict = 
                  "grf": _grf_summary(simulated_grf(model, rollout[2], period))}
         entry["bound_excess"] = bound_excess(entry["grf"])
         history.append(entry)
-        if entry["bound_excess"] < best[0]:
+        if entry["bound_excess"] <= best[0]:  # as good as the start is kept: it is the newer fit
             best = (entry["bound_excess"], fit.correction(v), it)
         log(f"iteration {it}: {entry['grf']} (correction RMS up to "
             f"{max(entry['correction_rms_deg'].values()):.1f} deg, {entry['wall_clock_s']:.0f} s)")
     if best[1] is None:
-        raise RuntimeError("no iteration improved on the start; nothing to write")
+        raise RuntimeError("every iteration missed the GRF bounds by more than the start did; nothing written")
     report = {"iterations": history, "kept_iteration": best[2],
               "settings": {"n_phases": N_PHASES, "root_harmonics": ROOT_HARMONICS,
                            "prior_scale_deg": float(np.rad2deg(PRIOR_SCALE_RAD)), "prior_weight": PRIOR_WEIGHT,
@@ -376,7 +375,10 @@ def main(argv=None):
             start = json.loads(args.start.read_text())
         except (OSError, ValueError) as e:
             parser.error(f"--start {args.start}: {e}")
-    result = reconcile(args.iterations, args.evaluations, start)
+    try:
+        result = reconcile(args.iterations, args.evaluations, start)
+    except RuntimeError as e:
+        parser.exit(1, f"reconcile: {e}\n")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / gait.CORRECTION_PATH.name).write_text(json.dumps(result["correction"], indent=1))
     (args.out / "reconciliation.json").write_text(json.dumps(result["report"], indent=2))
