@@ -335,9 +335,8 @@ def geometry_check(wearer=model_lib.Wearer(), simulated=None) -> dict:
     kinematic (sole_heights) and, given `simulated` = simulated_sole_heights(...),
     simulated (the bound's measure)."""
     out = {"stature_m": wearer.stature_m}
-    for name, (phase, low) in (("kinematic", sole_heights(wearer)), ("simulated", simulated)):
-        if low is None:
-            continue
+    measures = [("kinematic", sole_heights(wearer))] + ([("simulated", simulated)] if simulated is not None else [])
+    for name, (phase, low) in measures:
         ds = data_double_support(phase)
         gap = low[:, 0] - low[:, 1]
         out[f"{name}_max_gap_m"] = float(np.abs(gap[ds]).max())
@@ -472,6 +471,7 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
     natural_info = jax.tree.map(lambda x: x[0], infos)
     sim = simulated_forces(model, natural_info, natural, cycles)
     substeps = substep_signals(model, jax.tree.map(lambda x: x[1:], infos), periods[1:], cycles)
+    soles = simulated_sole_heights(model, natural_info, natural, cycles)
     report = {
         "natural_period_s": natural,
         "natural_speed_kmh": constants.speed_kmh_from_period(natural, wearer.stride_length_m),
@@ -483,7 +483,7 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
         "substeps_natural": substep_signals(model, jax.tree.map(lambda x: x[:1], infos), [natural], cycles)[0],
         "substeps_2khz": substeps,
         "dt_halving": dt_table(substeps, substep_signals(fine, infos_fine, periods[1:], cycles)),
-        "geometry": geometry_check(wearer, simulated_sole_heights(model, natural_info, natural, cycles)),
+        "geometry": geometry_check(wearer, soles),
     }
     if policy_spec:
         report["controlled"] = controlled_oscillation(policy_spec, speeds_kmh=speeds_kmh, wearer=wearer)
@@ -494,7 +494,7 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
     plot_grf(out_dir / "grf.png", sim, data)
     plot_com_accel(out_dir / "com_acceleration.png", sim, data)
     plot_substeps(out_dir / "substeps.png", model, natural_info, natural, cycles)
-    plot_geometry(out_dir / "geometry.png", simulated_sole_heights(model, natural_info, natural, cycles), wearer)
+    plot_geometry(out_dir / "geometry.png", soles, wearer)
     return report
 
 
