@@ -207,7 +207,7 @@ def stride_data(ik_path=None, grf_path=None, n_samples: int = STRIDE_SAMPLES) ->
     return StrideData(phase, corrected, raw, gap, (t0, t1), events)
 
 
-def _design(phase, n_harmonics: int) -> np.ndarray:
+def fourier_design(phase, n_harmonics: int) -> np.ndarray:
     """[1, cos(2 pi k phase), sin(2 pi k phase)], k = 1..H: (N, 1 + 2H)."""
     arg = 2.0 * np.pi * np.outer(phase, np.arange(1, n_harmonics + 1))
     return np.concatenate([np.ones((len(phase), 1)), np.cos(arg), np.sin(arg)], axis=1)
@@ -217,7 +217,7 @@ def fit_series(phase, angles_rad, n_harmonics: int) -> GaitSeries:
     """Least-squares truncated Fourier series through (phase, angles) samples."""
     if not 2 * n_harmonics + 1 <= len(phase):
         raise ValueError(f"{n_harmonics} harmonics need at least {2 * n_harmonics + 1} samples")
-    coeffs, *_ = np.linalg.lstsq(_design(phase, n_harmonics), angles_rad, rcond=None)
+    coeffs, *_ = np.linalg.lstsq(fourier_design(phase, n_harmonics), angles_rad, rcond=None)
     h = n_harmonics
     return GaitSeries(
         mean=jnp.asarray(coeffs[0], jnp.float32),

@@ -72,10 +72,9 @@ class StrideFit:
         self.n_harmonics = series.n_harmonics
         self.phase = np.arange(N_PHASES) / N_PHASES
         self.q_reference = np.asarray(gait.angles_at_phase(series, jnp.asarray(self.phase, jnp.float32)), np.float64)
-        w = 2 * np.pi * np.arange(1, self.n_harmonics + 1)
-        self.cos_q, self.sin_q = np.cos(self.phase[:, None] * w), np.sin(self.phase[:, None] * w)
-        wr = 2 * np.pi * np.arange(1, ROOT_HARMONICS + 1)
-        self.cos_r, self.sin_r = np.cos(self.phase[:, None] * wr), np.sin(self.phase[:, None] * wr)
+        # [1, cos k, sin k] on the grid, the coefficient layout of a GaitSeries (and of the unknowns)
+        self.design_q = gait.fourier_design(self.phase, self.n_harmonics)
+        self.design_root = gait.fourier_design(self.phase, ROOT_HARMONICS)
         self.weight_n = model.weight_n
         self.mass_kg = model.weight_n / constants.GRAVITY_M_PER_S2
         measured = validate.on_grid(validate.measured_forces(), N_PHASES)
@@ -107,24 +106,21 @@ class StrideFit:
 
     def unpack(self, v):
         """(correction coefficients (6, 1 + 2H), angles (N, 7), root x (N,), root z (N,), speed m/s)."""
-        h = self.n_harmonics
-        a = v[:self.n_correction].reshape(len(LEG_JOINTS), 1 + 2 * h)
+        a = v[:self.n_correction].reshape(len(LEG_JOINTS), 1 + 2 * self.n_harmonics)
         q = self.q_reference.copy()
-        q[:, 1:] += a[:, :1].T + self.cos_q @ a[:, 1:h + 1].T + self.sin_q @ a[:, h + 1:].T
+        q[:, 1:] += self.design_q @ a.T
         b = v[self.n_correction:]
         hr = ROOT_HARMONICS
         speed = b[-1]
-        root_x = self.cos_r @ b[:hr] + self.sin_r @ b[hr:2 * hr] + speed * self.period_s * self.phase
-        c = b[2 * hr:-1]
-        root_z = c[0] + self.cos_r @ c[1:hr + 1] + self.sin_r @ c[hr + 1:]
+        root_x = self.design_root[:, 1:] @ b[:2 * hr] + speed * self.period_s * self.phase  # mean x is free: none
+        root_z = self.design_root @ b[2 * hr:-1]
         return a, q, root_x, root_z, speed
 
     def pack_root(self, root_x, root_z, speed):
         """Root unknowns from a trajectory on the grid (least squares on the basis)."""
         periodic_x = root_x - speed * self.period_s * self.phase
-        basis = np.concatenate([self.cos_r, self.sin_r], 1)
-        bx = np.linalg.lstsq(basis, periodic_x - periodic_x.mean(), rcond=None)[0]
-        bz = np.linalg.lstsq(np.concatenate([np.ones((N_PHASES, 1)), basis], 1), root_z, rcond=None)[0]
+        bx = np.linalg.lstsq(self.design_root[:, 1:], periodic_x - periodic_x.mean(), rcond=None)[0]
+        bz = np.linalg.lstsq(self.design_root, root_z, rcond=None)[0]
         return np.concatenate([bx, bz, [speed]])
 
     def kinematics(self, q):
