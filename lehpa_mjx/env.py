@@ -10,12 +10,16 @@ One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
     +-constants.ACTION_SCALE_RAD (pi/10); with `normalized_actions` an action in
     [-1, 1] is first multiplied by pi/10 (Brax agents' convention). The joint
     target is theta_d = increment + the exo joint angle at the policy step.
-  * low-level control (paper Eq. (2)), every substep: a first-order low-pass
-    filter on the target, y <- y + alpha (theta_d - y), alpha = 1 - exp(-2 pi f_c
-    dt) (f_c = `filter_cutoff_hz`, 0 = no filter; its state y is in the env
-    state and starts at the exo angles on reset), then joint PD
-    tau = P (y - theta) - D theta_dot, clipped to +-`torque_limit_nm` (and to the
-    model's actuator limits). `control="passive"` applies zero torque instead
+  * low-level control (paper Eq. (2)), every substep: the target's filter, then
+    joint PD tau = P (y - theta) - D theta_dot, clipped to +-`torque_limit_nm`
+    (and to the model's actuator limits). The filter (`target_interpolation`,
+    default "ramp"): y moves linearly from the previous step's theta_d to this
+    step's over the step's substeps (a first-order hold, i.e. a triangular FIR
+    low-pass of the 25 Hz targets, one policy step of delay); "hold" keeps
+    theta_d for the whole step. Either may pass on through a first-order
+    low-pass, y <- y + alpha (u - y), alpha = 1 - exp(-2 pi f_c dt) (f_c =
+    `filter_cutoff_hz`, default 0 = none). The previous target and y are in the
+    env state and start at the exo angles on reset. `control="passive"` applies zero torque instead
     (SPEC §5 passive mode: a zero increment is not zero torque).
   * reward, Eq. (3)-(4): r = sum_i w_i exp(-sum_j k_ij (F_ij / Delta_ij)^2) with
     Table 3's w and k (constants.REWARD_*), on the HEI at the end of the policy
@@ -62,6 +66,7 @@ from lehpa_mjx import config_util, constants, gait, physics
 
 CONTROL_MODES = ("pd", "passive")
 DELTA_KINDS = ("measured", "paper")
+TARGET_INTERPOLATIONS = ("ramp", "hold")
 REWARD_HEI_MODES = ("end", "mean", "rms")
 PASSIVE_JSON = constants.RESULTS_DIR / "passive" / "passive.json"
 
@@ -88,21 +93,27 @@ class EnvConfig:
     (stability needs < 2 and < 4). P sets the largest torque a target can ask for,
     P pi/10 = 126 N m (the target is increment + current angle), so a low P
     cannot carry the loaded stance leg; D acts on the absolute joint rate
-    (Eq. (2)) and so brakes the wearer's motion: keep it small. The first-order
-    8 Hz filter (time constant 20 ms) smooths the target's jump at each policy
-    step within half a policy period. 100 N m is below the model's 150 N m
-    actuator limits, about a loaded exo's peak hip/knee torque in walking.
-    On 8 random 5 s episodes the oracle (lookahead 40 ms) gave mean |HEI|
-    22-23 vs 33.5 passive for P in [300, 500], D = 2; P = 200 (38-40, too weak),
-    P >= 1000 (30-70, stiff transients) and D = 5 (27) were worse; a lookahead
-    of 20 ms (filter lag and the held target not accounted for) was worse (41).
+    (Eq. (2)) and so brakes the wearer's motion: keep it small. 100 N m is below
+    the model's 150 N m actuator limits, about a loaded exo's peak hip/knee
+    torque in walking.
+    The ramp replaced a held target with an 8 Hz first-order filter: a held
+    target jumps every 40 ms, and the filter passed part of that 25 Hz step train
+    to the PD torque and the HEI. On the oracle sweep (2 cycles per speed, CPU)
+    the ramp gave lambda* 0.500 and a 20 ms HEI residual of 0.8-3.7 N; the held
+    target with the 8 Hz filter 0.517 and 2.7-5.4 N; with a 4 Hz filter 0.69 and
+    1.4-3.2 N; two 8 Hz stages 0.68 and 0.8-3.1 N; the ramp with a 16 or 30 Hz
+    filter 0.53-0.59 and 0.4-3.6 N (each at its best oracle lookahead, 0.04-0.06 s).
+    P and D were chosen with the held target: on 8 random 5 s episodes the oracle
+    gave mean |HEI| 22-23 vs 33.5 passive for P in [300, 500], D = 2; P = 200
+    (38-40, too weak), P >= 1000 (30-70, stiff transients) and D = 5 (27) were worse.
     """
 
     control: str = "pd"  # "pd" (Eq. (2)) or "passive" (zero torque, SPEC §5)
     pd_p_nm_per_rad: float = 400.0  # P of Eq. (2)
     pd_d_nms_per_rad: float = 2.0  # D of Eq. (2)
     torque_limit_nm: float = 100.0  # |tau| clip, on top of the model's actuator limits
-    filter_cutoff_hz: float = 8.0  # first-order low-pass on the target; 0 = none
+    target_interpolation: str = "ramp"  # "ramp" (previous -> new target over a step) or "hold"
+    filter_cutoff_hz: float = 0.0  # first-order low-pass after the interpolation; 0 = none
     delta: str = "measured"  # "measured" (passive.json) or "paper" (Table 3)
     delta_file: str = ""  # passive.json with `delta_measured`; "" = PASSIVE_JSON
     reward_hei: str = "end"  # HEI of the reward: "end" of the policy step, "mean" or "rms" over it
@@ -113,7 +124,7 @@ class EnvConfig:
     period_max_s: float = constants.PERIOD_MAX_S
     normalized_actions: bool = False  # True: actions in [-1, 1], times pi/10
     scale_observations: bool = False  # True: obs / observation_scale (fixed, not running)
-    oracle_lookahead_s: float = 0.04  # oracle_policy: human angle this far ahead (filter lag + hold)
+    oracle_lookahead_s: float = 0.04  # oracle_policy: human angle this far ahead (the ramp's lag)
     # True: info["hei_substeps"] (substeps_per_step, 11) holds the HEI of every
     # substep and info["grf_substeps"] (substeps_per_step, 2) each exo foot's
     # vertical ground force (right, left; N), for figures and oscillation measures
@@ -152,6 +163,16 @@ class EnvConfig:
         return dataclasses.asdict(self)
 
 
+def recorded_env_dict(values: Mapping[str, Any]) -> dict:
+    """The env section recorded with a policy (`EnvConfig.to_dict` in a manifest or a
+    run's config.json), completed with what the code did when it was recorded: records
+    from before `target_interpolation` existed held the target (and name their filter)."""
+    values = dict(values)
+    if values and "target_interpolation" not in values:
+        values["target_interpolation"] = "hold"
+    return values
+
+
 def _choice(options):
     return lambda v: v in options
 
@@ -163,6 +184,7 @@ _RULES = {  # field: (type, check, what a valid value is)
     "pd_p_nm_per_rad": (float, _finite_nonneg, "a finite float >= 0"),
     "pd_d_nms_per_rad": (float, _finite_nonneg, "a finite float >= 0"),
     "torque_limit_nm": (float, _finite_pos, "a finite float > 0"),
+    "target_interpolation": (str, _choice(TARGET_INTERPOLATIONS), f"one of {TARGET_INTERPOLATIONS}"),
     "filter_cutoff_hz": (float, _finite_nonneg, "a finite float >= 0 (0 = no filter)"),
     "delta": (str, _choice(DELTA_KINDS), f"one of {DELTA_KINDS}"),
     "delta_file": (str, lambda v: True, "a path string ('' = the default passive.json)"),
@@ -236,7 +258,8 @@ class EnvPipelineState:
     """What evolves besides the Brax State's obs/reward/done (`State.pipeline_state`)."""
 
     physics: physics.PhysicsState
-    filtered_target: jax.Array  # (4,) low-pass filter state, rad (ACTION_JOINTS)
+    previous_target: jax.Array  # (4,) the last step's theta_d, where the ramp starts, rad (ACTION_JOINTS)
+    filtered_target: jax.Array  # (4,) the target the PD tracked last (the low-pass state), rad
     step: jax.Array  # () int32, policy steps since reset
 
 
@@ -290,7 +313,8 @@ class ExoEnv(brax_base.Env):
         """A fresh episode at a given phase (cycles) and period (s)."""
         phys = self.model.reset(phase0, period_s)
         hei, gap = self.model.hei_and_back_gap(phys)
-        pipeline = EnvPipelineState(physics=phys, filtered_target=phys.exo_qpos[self.joint_dof],
+        angles = phys.exo_qpos[self.joint_dof]
+        pipeline = EnvPipelineState(physics=phys, previous_target=angles, filtered_target=angles,
                                     step=jnp.zeros((), jnp.int32))
         zero = jnp.zeros((), jnp.float32)
         metrics = {k: zero for k in _METRIC_KEYS}
@@ -309,7 +333,7 @@ class ExoEnv(brax_base.Env):
             metrics=metrics, info=info)
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
-        """One policy step: 80 substeps of filtered-target PD (or zero torque)."""
+        """One policy step: 80 substeps of PD on the interpolated target (or zero torque)."""
         cfg, model = self.config, self.model
         ps = state.pipeline_state
         action = jnp.asarray(action, jnp.float32)
@@ -317,14 +341,15 @@ class ExoEnv(brax_base.Env):
             action = action * constants.ACTION_SCALE_RAD
         increment = jnp.clip(action, -constants.ACTION_SCALE_RAD, constants.ACTION_SCALE_RAD)
         target = ps.physics.exo_qpos[self.joint_dof] + increment  # (4,) rad
+        start = ps.previous_target if cfg.target_interpolation == "ramp" else target
         limit = jnp.asarray(self.torque_limit)
 
-        def substep(carry, _):
+        def substep(carry, fraction):
             phys, filtered, max_torque, hei_sum, hei_sq_sum = carry
             if cfg.control == "passive":
                 torque = jnp.zeros(self.action_size)
             else:
-                filtered = filtered + self.filter_alpha * (target - filtered)
+                filtered = filtered + self.filter_alpha * (start + fraction * (target - start) - filtered)
                 theta, theta_dot = phys.exo_qpos[self.joint_dof], phys.exo_qvel[self.joint_dof]
                 torque = jnp.clip(cfg.pd_p_nm_per_rad * (filtered - theta)
                                   - cfg.pd_d_nms_per_rad * theta_dot, -limit, limit)
@@ -337,8 +362,10 @@ class ExoEnv(brax_base.Env):
 
         n_hei = len(constants.HEI_COMPONENTS)
         carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(n_hei), jnp.zeros(n_hei))
+        # The ramp's share of the way at the end of each substep: 1/n, ..., 1.
+        fractions = jnp.arange(1, cfg.substeps_per_step + 1, dtype=jnp.float32) / cfg.substeps_per_step
         (phys, filtered, max_torque, hei_sum, hei_sq_sum), (substep_forces, phys_substeps) = jax.lax.scan(
-            substep, carry0, None, length=cfg.substeps_per_step)
+            substep, carry0, fractions)
 
         hei, gap = self.model.hei_and_back_gap(phys)
         obs = self._observation(phys, hei)
@@ -367,7 +394,8 @@ class ExoEnv(brax_base.Env):
         if cfg.record_substep_physics:
             info["physics_substeps"], info["substep_info"] = phys_substeps
         return state.replace(
-            pipeline_state=EnvPipelineState(physics=phys, filtered_target=filtered, step=steps),
+            pipeline_state=EnvPipelineState(physics=phys, previous_target=target, filtered_target=filtered,
+                                            step=steps),
             obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
 
     # --- pieces -----------------------------------------------------------------------

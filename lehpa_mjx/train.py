@@ -345,8 +345,10 @@ def main(argv=None):
         if not saved.is_file():
             parser.error(f"--resume {args.resume}: no config.json there")
         try:
-            config = TrainConfig.from_dict(json.loads(saved.read_text()))
-        except (ValueError, TypeError) as err:  # a bad key or value, or not JSON
+            values = json.loads(saved.read_text())
+            values["env"] = env_lib.recorded_env_dict(values.get("env", {}))
+            config = TrainConfig.from_dict(values)
+        except (ValueError, TypeError, AttributeError) as err:  # a bad key or value, or not JSON
             parser.exit(2, f"error: {saved}: {err}\n")
         name, run_dir = args.resume.name, args.resume
     else:

@@ -138,6 +138,16 @@ def test_rms_reward_is_eq3_on_the_substep_rms(env, model, start):
     assert abs(float(state.reward) - end_reward) > 1e-3
 
 
+def test_a_config_recorded_before_the_ramp_loads_with_the_held_target():
+    held = env_lib.EnvConfig(target_interpolation="hold", filter_cutoff_hz=8.0)
+    old = {k: v for k, v in held.to_dict().items() if k != "target_interpolation"}
+    assert env_lib.EnvConfig.from_dict(env_lib.recorded_env_dict(old)) == held
+    assert env_lib.EnvConfig.from_dict(env_lib.recorded_env_dict(env_lib.EnvConfig().to_dict())) == env_lib.EnvConfig()
+    assert env_lib.recorded_env_dict({}) == {}  # no record: the defaults
+    with pytest.raises(ValueError, match="target_interpolation"):
+        env_lib.EnvConfig(target_interpolation="linear")
+
+
 # --- episode flags -----------------------------------------------------------------------
 def test_time_limit_is_a_truncation_not_a_termination(jit_step, start):
     state = start
@@ -183,12 +193,18 @@ def test_action_is_clipped_and_torque_limited(env, jit_step, start):
     assert float(big.metrics["max_abs_torque_nm"]) == pytest.approx(limit, rel=1e-6)
     small = jit_step(start, jnp.full(4, 0.01, jnp.float32))
     assert 0.0 < float(small.metrics["max_abs_torque_nm"]) < limit
-    # The filtered target moved towards increment + angle, by the first-order law.
+    # The ramp (no low-pass by default) ends the step at increment + angle, the next ramp's start.
+    assert env.config.target_interpolation == "ramp" and env.filter_alpha == 1.0
     theta0 = start.pipeline_state.physics.exo_qpos[env.joint_dof]
     target = theta0 + constants.ACTION_SCALE_RAD * jnp.array([1.0, -1.0, 1.0, -1.0])
-    fraction = 1.0 - (1.0 - env.filter_alpha) ** env.config.substeps_per_step
-    np.testing.assert_allclose(big.pipeline_state.filtered_target, theta0 + fraction * (target - theta0),
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(big.pipeline_state.filtered_target, target, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(big.pipeline_state.previous_target, big.pipeline_state.filtered_target)
+    # The ramp starts at the previous step's target: from another start the torques differ.
+    elsewhere = start.replace(pipeline_state=start.pipeline_state.replace(
+        previous_target=theta0 + jnp.array([0.2, 0.0, 0.0, 0.0])))
+    moved = jit_step(elsewhere, jnp.full(4, 0.01, jnp.float32))
+    assert abs(float(moved.metrics["max_abs_torque_nm"]) - float(small.metrics["max_abs_torque_nm"])) > 2.0
+    np.testing.assert_allclose(moved.pipeline_state.filtered_target, theta0 + 0.01, rtol=1e-6, atol=1e-6)
 
 
 def _rollout_fn(env, policy, n_steps):

@@ -41,7 +41,7 @@ def load_policy(spec: str):
         kind = "training run"
     identity = {"kind": kind, "path": str(path.resolve()), "sha256": manifest["sha256"]}
     training = manifest.get("training_config") or {}
-    return fn, identity, training.get("env", {})
+    return fn, identity, env_lib.recorded_env_dict(training.get("env", {}))
 
 
 def main(argv=None):
