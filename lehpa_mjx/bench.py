@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
-from lehpa_mjx import constants, physics
+from lehpa_mjx import constants, physics, progress as progress_lib
 
 
 def device_description() -> str:
@@ -33,29 +33,33 @@ def device_description() -> str:
     return f"{d.platform}:{d.device_kind}" if d.platform == "gpu" else f"cpu: {cpu_name()}, {os.cpu_count()} cores"
 
 
-def _median_time(fn, repeats: int) -> float:
+def _median_time(fn, repeats: int, after_each=lambda: None) -> float:
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - start)
+        after_each()  # outside the timed region
     return statistics.median(times)
 
 
 def bench_physics(env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, repeats: int = 3) -> dict:
     model = physics.CoupledModel()
     results = []
-    for n in env_counts:
-        key = jax.random.key(n)
-        phases = jax.random.uniform(key, (n,))
-        periods = jnp.full((n,), 1.0)
-        states = jax.jit(jax.vmap(model.reset))(phases, periods)
-        run = jax.jit(jax.vmap(lambda s: physics.simulate(model, s, substeps)[0]))
-        jax.block_until_ready(run(states))  # compile
-        seconds = _median_time(lambda: run(states), repeats)
-        results.append({"num_envs": n, "substeps": substeps, "seconds": seconds,
-                        "physics_steps_per_s": n * substeps / seconds})
-        print(f"  {n:7d} envs: {n * substeps / seconds / 1e6:8.2f} M physics steps/s")
+    with progress_lib.bar(len(env_counts) * repeats, "physics benchmark", "call") as bar:
+        for n in env_counts:
+            key = jax.random.key(n)
+            phases = jax.random.uniform(key, (n,))
+            periods = jnp.full((n,), 1.0)
+            states = jax.jit(jax.vmap(model.reset))(phases, periods)
+            run = progress_lib.compile_with_phase_line(
+                jax.vmap(lambda s: physics.simulate(model, s, substeps)[0]), states,
+                what=f"{substeps} substeps at {n} envs")
+            jax.block_until_ready(run(states))  # a first call outside the timing
+            seconds = _median_time(lambda: run(states), repeats, lambda: bar.update(1))
+            results.append({"num_envs": n, "substeps": substeps, "seconds": seconds,
+                            "physics_steps_per_s": n * substeps / seconds})
+            bar.write(f"  {n:7d} envs: {n * substeps / seconds / 1e6:8.2f} M physics steps/s")
     return {"model": "coupled human + exo (penalty contact)", "results": results,
             "c_mujoco_single_thread": bench_c_mujoco()}
 

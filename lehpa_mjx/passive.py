@@ -19,11 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import constants, physics
+from lehpa_mjx import constants, physics, progress as progress_lib
 
 POINT_LOADED_N = 1.0  # a contact point is loaded above this
 # A foot is in stance while it carries at least this fraction of the pair's weight.
 STANCE_LOAD_FRACTION = 0.1
+CHUNK_SUBSTEPS = 2000  # 1 s of simulation per call of the compiled rollout (the bar's grain)
 
 
 def period_s(model: physics.CoupledModel, speed_kmh: float) -> float:
@@ -31,18 +32,22 @@ def period_s(model: physics.CoupledModel, speed_kmh: float) -> float:
     return constants.period_from_speed_kmh(speed_kmh, model.wearer.stride_length_m)
 
 
-def passive_rollout(model: physics.CoupledModel, speeds_kmh, n_substeps: int, record_every: int = 1):
-    """Passive rollouts from phase 0 at each speed, batched; infos every `record_every` substeps."""
+def passive_rollout(model: physics.CoupledModel, speeds_kmh, n_substeps: int, record_every: int = 1,
+                    progress: bool = False):
+    """Passive rollouts from phase 0 at each speed, batched; infos every `record_every`
+    substeps (host arrays, leading axes speed, sample). `progress`: a bar on stderr."""
     periods = jnp.asarray([period_s(model, v) for v in speeds_kmh], jnp.float32)
     states = jax.vmap(model.reset)(jnp.zeros_like(periods), periods)
 
-    def chunk(state, _):
+    def sample(state, _):
         state, _, infos = physics.simulate(model, state, record_every)
         return state, jax.tree.map(lambda x: x[-1], infos)
 
-    run = jax.jit(jax.vmap(lambda s: jax.lax.scan(chunk, s, None, length=n_substeps // record_every)))
-    final, infos = run(states)
-    return final, jax.tree.map(np.asarray, infos)
+    per_call = max(CHUNK_SUBSTEPS // record_every, 1)  # samples per call of the compiled chunk
+    advance = jax.vmap(lambda s: jax.lax.scan(sample, s, None, length=per_call))
+    return progress_lib.run_chunked(advance, states, n_substeps // record_every, per_call,
+                                    what=f"passive mode ({len(speeds_kmh)} speeds)", unit="sample",
+                                    label="passive", axis=1, enabled=progress)
 
 
 def termination_flags(infos, exo_pitch):
@@ -135,14 +140,14 @@ def plot_last_cycle(path, speeds_kmh, infos, samples_per_cycle, cycles):
 
 
 def run(out_dir, speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = 10, record_every: int = 1,
-        model: physics.CoupledModel = None):
+        model: physics.CoupledModel = None, progress: bool = False):
     model = model or physics.CoupledModel()
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     longest = max(period_s(model, v) for v in speeds_kmh)
     n_substeps = int(np.ceil(cycles * longest / model.dt / record_every)) * record_every
     start = time.time()
-    final, infos = passive_rollout(model, speeds_kmh, n_substeps, record_every)
+    final, infos = passive_rollout(model, speeds_kmh, n_substeps, record_every, progress=progress)
     elapsed = time.time() - start
     samples_per_cycle = [int(round(period_s(model, v) / model.dt / record_every))
                          for v in speeds_kmh]
@@ -160,7 +165,7 @@ def main(argv=None):
     parser.add_argument("--cycles", type=int, default=10)
     parser.add_argument("--speeds", type=float, nargs="+", default=list(constants.EVAL_SPEEDS_KMH))
     args = parser.parse_args(argv)
-    summary = run(args.out, args.speeds, args.cycles)
+    summary = run(args.out, args.speeds, args.cycles, progress=True)
     print(f"{'speed':>6} {'term':>5} {'slide_cm':>8} " + " ".join(f"{c:>8}" for c in constants.HEI_COMPONENTS))
     for s in summary["per_speed"]:
         print(f"{s['speed_kmh']:6.1f} {str(s['terminated']):>5} {100 * s['max_stance_slide_m']:8.2f} "

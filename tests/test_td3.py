@@ -322,19 +322,21 @@ def test_interrupt_then_resume_continues_exactly(tmp_path, straight_run):
     eval_rows = list(csv.DictReader((straight_dir / "eval.csv").open()))
     assert [int(r["iteration"]) for r in eval_rows] == [5, 10, 15]
 
-    def interrupt_after_second_chunk(row, ts):
-        if row["env_steps"] == 2 * steps_per_chunk:
+    def interrupt_after_first_chunk(row, ts):
+        if row["env_steps"] == steps_per_chunk:
             raise KeyboardInterrupt
 
     run_dir = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
-        train.run_training(env, config, run_dir, 3 * steps_per_chunk, 5,
-                           log_fn=interrupt_after_second_chunk, progress=False)
-    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [2 * steps_per_chunk]
+        train.run_training(env, config, run_dir, 3 * steps_per_chunk, 5, checkpoint_every_chunks=2,
+                           log_fn=interrupt_after_first_chunk, progress=False)
+    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [steps_per_chunk]
     with pytest.raises(ValueError, match="resume=True"):
         train.run_training(env, config, run_dir, 3 * steps_per_chunk, 5, progress=False)
     resumed = train.run_training(env, config, run_dir, 3 * steps_per_chunk, 5, resume=True,
-                                 progress=False)
+                                 checkpoint_every_chunks=2, progress=False)
+    # The cadence of the whole run (chunk 2), not of the resume (its chunk 2 is the run's 3rd).
+    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [20, 40, 60]
 
     assert int(resumed.iteration) == int(straight.iteration) == 15
     _assert_same_state(straight, resumed)

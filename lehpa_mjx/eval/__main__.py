@@ -66,10 +66,7 @@ def main(argv=None):
             return 2
     env_config = env_lib.EnvConfig.from_dict(env_dict)
     start = time.time()
-    print(f"compiling and running the sweep ({len(args.speeds)} speeds x "
-          f"{2 if args.policy in BUILTIN else 3} controllers, {args.cycles} cycles each)...",
-          file=sys.stderr, flush=True)
-    result = protocol.run_sweep(policy_fn, env_config, tuple(args.speeds), args.cycles)
+    result = protocol.run_sweep(policy_fn, env_config, tuple(args.speeds), args.cycles, progress=True)
     elapsed = time.time() - start
 
     under_test = {"passive": 0, "oracle": 1}.get(args.policy, 2)

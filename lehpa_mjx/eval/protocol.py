@@ -1,4 +1,5 @@
-"""The walking-speed sweep of the paper's section IV, as one jitted, vmapped program.
+"""The walking-speed sweep of the paper's section IV, as one compiled, vmapped program
+(run in chunks of policy steps, so that a progress bar can follow it).
 
 At each speed the controllers start from the same state (phase 0 = right heel
 strike, human and exo in the same pose), run `warmup_cycles` gait cycles, then
@@ -20,7 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import constants, env as env_lib
+from lehpa_mjx import constants, env as env_lib, progress as progress_lib
+
+# Policy steps per call of the sweep's compiled chunk (1.2 s of walking): the progress
+# bar's grain. The last chunk may run past the window; those steps are dropped.
+SWEEP_CHUNK_STEPS = 30
 
 
 @dataclasses.dataclass
@@ -78,7 +83,8 @@ class _StepRecord(NamedTuple):
     time_s: jax.Array  # ()
 
 
-def _rollout(env, action_fn, state, n_steps: int) -> _StepRecord:
+def _rollout(env, action_fn, state, n_steps: int) -> tuple:
+    """(final state, _StepRecord with a leading step axis) of `n_steps` policy steps."""
     def body(s, _):
         s = env.step(s, action_fn(s))
         phys = s.pipeline_state.physics
@@ -89,7 +95,7 @@ def _rollout(env, action_fn, state, n_steps: int) -> _StepRecord:
             s.info["grf_substeps"] if recorded else jnp.zeros((0,)),
             s.metrics["termination"], phys.exo_qpos[env.joint_dof],
             env.model.human_angles(phys)[env_lib.HUMAN_ANGLE_INDEX], phys.time_s)
-    return jax.lax.scan(body, state, None, length=n_steps)[1]
+    return jax.lax.scan(body, state, None, length=n_steps)
 
 
 def _pd_env(env_config, model=None, record_substep_hei=False):
@@ -111,8 +117,9 @@ def _rms_in_window(hei_sq, measured):
 
 def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
               speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = constants.EVAL_CYCLES,
-              warmup_cycles: int = 1, model=None) -> SweepResult:
-    """Passive, oracle and (if given) `policy_fn(obs (25,)) -> action (4,)` at each speed."""
+              warmup_cycles: int = 1, model=None, progress: bool = False) -> SweepResult:
+    """Passive, oracle and (if given) `policy_fn(obs (25,)) -> action (4,)` at each speed;
+    `progress`: a compile line and a bar over the policy steps (on stderr)."""
     pd_env = _pd_env(env_config, model, record_substep_hei=True)
     passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", time_limit=False,
                                                      record_substep_hei=True), pd_env.model)
@@ -128,18 +135,24 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
             return oracle
         return jnp.where(is_oracle, oracle, jnp.asarray(policy_fn(state.obs), jnp.float32))
 
-    @jax.jit
-    def sweep():
+    def start():
         pd_states = _start_states(pd_env, plan)  # (speed,)
         pd_states = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_pd,) + x.shape), pd_states)
-        pd_out = jax.vmap(lambda flag, states: jax.vmap(
-            lambda s: _rollout(pd_env, lambda st: pd_action(st, flag), s, plan.n_steps))(states))(
-                use_oracle, pd_states)
-        passive_out = jax.vmap(lambda s: _rollout(passive_env, passive_env.passive_policy, s,
-                                                  plan.n_steps))(_start_states(passive_env, plan))
-        return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out)
+        return pd_states, _start_states(passive_env, plan)
 
-    out = jax.tree.map(np.asarray, sweep())
+    def advance(states):  # SWEEP_CHUNK_STEPS policy steps of every controller at every speed
+        pd_states, passive_states = states
+        pd_states, pd_out = jax.vmap(lambda flag, st: jax.vmap(
+            lambda s: _rollout(pd_env, lambda x: pd_action(x, flag), s, SWEEP_CHUNK_STEPS))(st))(
+                use_oracle, pd_states)
+        passive_states, passive_out = jax.vmap(lambda s: _rollout(
+            passive_env, passive_env.passive_policy, s, SWEEP_CHUNK_STEPS))(passive_states)
+        return (pd_states, passive_states), jax.tree.map(
+            lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out)
+
+    what = f"the sweep ({len(plan.periods)} speeds x {len(names)} controllers, {cycles} cycles each)"
+    _, out = progress_lib.run_chunked(advance, jax.jit(start)(), plan.n_steps, SWEEP_CHUNK_STEPS,
+                                      what=what, unit="step", label="sweep", axis=2, enabled=progress)
     rms = _rms_in_window(out.hei_sq_mean, plan.measured)
     terminated = ((out.termination > 0) & plan.alive_window[None]).any(axis=2)
     time_s = out.time_s[0]
@@ -167,7 +180,7 @@ def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = en
 
     def sweep(params):
         def one_speed(state):
-            return _rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)
+            return _rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)[1]
         out = jax.vmap(one_speed)(_start_states(pd_env, plan))
         terminated = jnp.any((out.termination > 0) & plan.alive_window, axis=-1)
         return _rms_in_window(out.hei_sq_mean, plan.measured), terminated

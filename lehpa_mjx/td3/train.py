@@ -613,7 +613,8 @@ def run_training(
     `resume=True` continues exactly from the latest checkpoint (or starts fresh if none);
     from `resume_step` if given, else from the newest that restores (restore_checkpoint;
     unreadable and newer checkpoints are set aside, with one line on stderr each).
-    Ctrl-C saves a checkpoint and re-raises; a non-finite state stops with
+    Checkpoints and evals fall every `checkpoint_every_chunks` / `eval_every_chunks`
+    chunks counted from the run's start, resumed or not. Ctrl-C saves a checkpoint and re-raises; a non-finite state stops with
     FloatingPointError without checkpointing it. `mesh`: the devices (make_train); a
     run may resume on another number of devices, as the math is fixed by the config.
     """
@@ -652,7 +653,12 @@ def run_training(
     eval_log = None
     bar = tqdm.tqdm(total=total_env_steps, initial=env_steps, unit="step", dynamic_ncols=True,
                     disable=not progress)
-    chunk = 0
+    # Chunks counted from the run's start, so that a resumed run keeps the checkpoint and
+    # eval cadence of an uninterrupted one (a Ctrl-C checkpoint may fall between).
+    chunk = int(ts.iteration) // chunk_iterations
+    if start_env_steps:
+        bar.write(f"resumed at env step {start_env_steps}: log.csv kept up to that step, "
+                  f"later rows (if any) dropped")
     try:
         while env_steps < total_env_steps:
             start = time.perf_counter()
