@@ -180,15 +180,19 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
 
     keys = jax.vmap(jax.random.key)(cfg.seed + jnp.arange(seeds))
     eval_params = lambda ts: {"actor": ts.learner.actor_params, "normalizer": ts.normalizer}
-    abstract_params = eval_params(jax.eval_shape(init, keys))
-    # The passive/oracle sweep and the evaluation's compile run in threads beside the
-    # training's compile (XLA compiles release the GIL): minutes of wall clock on a GPU.
+    abstract_ts = jax.eval_shape(init, keys)
+    abstract_params = eval_params(abstract_ts)
+    # Every compile runs in a thread (XLA compiles release the GIL), the passive/oracle
+    # sweep and the evaluation's beside the training's: minutes of wall clock on a GPU.
+    # The main thread only waits, so Ctrl-C reaches it at once (in a compile it would
+    # wait for the compile to end).
     baseline_future = _in_background(protocol.run_sweep, None, config.env, cycles=eval_cycles,
                                      model=env.model)
     sweep_future = _in_background(lambda: policy_sweep.lower(abstract_params).compile())
+    chunk_future = _in_background(lambda: chunk.lower(abstract_ts, config.run.chunk_iterations).compile())
     print("compiling the training step, the evaluation sweep and the passive/oracle sweep...",
           flush=True)
-    ts = init(keys)
+    ts = _in_background(init, keys).result()
 
     def passive_and_oracle():
         baseline = baseline_future.result()
@@ -231,7 +235,7 @@ def run(config: train_lib.TrainConfig, out_dir, *, name: str = "custom", seeds: 
         env_steps = 0
         while wall() < time_budget_s and (max_env_steps is None or env_steps < max_env_steps):
             t0 = time.perf_counter()
-            ts, m = chunk(ts, iterations)
+            ts, m = chunk_future.result()(ts)  # the compiled chunk of `iterations` iterations
             m = jax.device_get(m)
             seconds = time.perf_counter() - t0
             if np.any(m["nonfinite"]):
