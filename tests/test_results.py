@@ -1,9 +1,7 @@
-"""The committed results still hold on this machine: the exported policy trained on
-the current physics (experiments/results/best_cpu: `best` was trained on an earlier
-one and waits for a GPU to be retrained), evaluated here by `python -m lehpa_mjx.eval
---policy experiments/results/best_cpu`, gives the lambda* recorded for it
-(experiments/results/best_cpu/cpu_reeval). A change of the physics moves this
-number: re-evaluate, or retrain, and record it again."""
+"""The committed results still hold on this machine: the exported `best` policy (trained
+on the GPU), evaluated here by `python -m lehpa_mjx.eval --policy experiments/results/best`,
+gives the lambda* recorded for it (experiments/results/best/cpu_reeval). A change of the
+physics or the environment moves this number: re-evaluate, or retrain, and record it again."""
 
 import json
 
@@ -14,7 +12,7 @@ from lehpa_mjx import constants, physics, policy_numpy
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.eval import protocol
 
-BEST = constants.RESULTS_DIR / "best_cpu"
+BEST = constants.RESULTS_DIR / "best"
 REEVALUATED = BEST / "cpu_reeval"
 REPRODUCE_TOLERANCE = 0.01  # |lambda* here - lambda* recorded|, issue 6
 
