@@ -58,10 +58,15 @@ def test_two_seeds_train_evaluate_and_export(tmp_path):
         "run": {"chunk_iterations": 4}})
     # vmap over seeds turns td3's lax.conds into selects that run both branches on the
     # same key and keep one: the key-reuse checker (on globally once test_physics is
-    # imported) reports that as reuse, though no kept result used a key twice.
-    with jax.debug_key_reuse(False):
+    # imported) reports that as reuse, though no kept result used a key twice. Off
+    # globally, not in a context: the run traces in its compile threads.
+    was_on = jax.config.jax_debug_key_reuse
+    jax.config.update("jax_debug_key_reuse", False)
+    try:
         summary = experiment.run(config, tmp_path, name="smoke", seeds=2, time_budget_s=3600.0,
                                  max_env_steps=32, eval_every_s=0.0, eval_cycles=1)
+    finally:
+        jax.config.update("jax_debug_key_reuse", was_on)
     assert summary["stopped_by"] == "budget" and summary["env_steps_per_seed"] == 32
     log = _rows(tmp_path / "log.csv")
     assert [(int(r["seed"]), int(r["env_steps"])) for r in log] == [(0, 16), (1, 16), (0, 32), (1, 32)]
