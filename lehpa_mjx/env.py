@@ -37,6 +37,11 @@ One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
     its obs and reward are then zeroed so that nothing non-finite reaches a
     learner). The time limit (`horizon_s`, 5 s = 125 steps) is a truncation:
     `done = 1` for both, `info["truncation"] = 1` only for the time limit.
+  * domain randomisation (`randomization`, off by default; lehpa_mjx.randomize): each
+    reset draws a wearer from a pool, a gait, strap fit, exo, ground and sensor set
+    (`EnvPipelineState.variation`); every step runs the episode's model
+    (`model_for`), reports what the sensors would (noise, drifting offsets, latency)
+    and applies the target late by the drawn action latency (`delayed_targets`).
   * no auto-reset: lehpa_mjx.td3 resets done envs itself (keeping the true last
     observation); Brax agents wrap the env (`brax_training_env`).
 
@@ -62,7 +67,7 @@ import numpy as np
 from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 
-from lehpa_mjx import config_util, constants, gait, physics
+from lehpa_mjx import config_util, constants, gait, physics, randomize
 
 CONTROL_MODES = ("pd", "passive")
 DELTA_KINDS = ("measured", "paper")
@@ -134,9 +139,21 @@ class EnvConfig:
     # info["substep_info"] the forces that acted in it (a PhysicsState and a
     # physics.SubstepInfo, leading axis substeps_per_step), for rendering.
     record_substep_physics: bool = False
+    # Domain randomisation (lehpa_mjx.randomize): None = the nominal wearer, gait, exo,
+    # ground and exact, instant sensors; a RandomizationConfig (or its dict) = a new draw
+    # every episode, and speeds (not periods) drawn over the same range on each wearer's stride.
+    randomization: Optional[randomize.RandomizationConfig] = None
 
     def __post_init__(self):
         config_util.check_fields(self, _RULES)
+        if isinstance(self.randomization, Mapping):
+            object.__setattr__(self, "randomization", randomize.RandomizationConfig.from_dict(self.randomization))
+        if not (self.randomization is None or isinstance(self.randomization, randomize.RandomizationConfig)):
+            raise ValueError(f"EnvConfig.randomization must be None or a RandomizationConfig (or its dict), "
+                             f"got {self.randomization!r}")
+        if self.randomization is not None and self.randomization.max_latency_substeps > self.substeps_per_step:
+            raise ValueError(f"EnvConfig.randomization: a latency of {self.randomization.max_latency_substeps} "
+                             f"substeps is longer than a policy step ({self.substeps_per_step} substeps)")
         if self.period_min_s > self.period_max_s:
             raise ValueError(
                 f"EnvConfig.period_min_s ({self.period_min_s}) must not exceed "
@@ -149,6 +166,11 @@ class EnvConfig:
     @property
     def policy_dt_s(self) -> float:
         return self.substeps_per_step * constants.PHYSICS_DT_S
+
+    @property
+    def speed_range_kmh(self) -> tuple:
+        """Walking speeds of the period range on the default wearer's stride (slow, fast)."""
+        return (constants.speed_kmh_from_period(self.period_max_s), constants.speed_kmh_from_period(self.period_min_s))
 
     @property
     def horizon_steps(self) -> int:
@@ -261,6 +283,13 @@ class EnvPipelineState:
     previous_target: jax.Array  # (4,) the last step's theta_d, where the ramp starts, rad (ACTION_JOINTS)
     filtered_target: jax.Array  # (4,) the target the PD tracked last (the low-pass state), rad
     step: jax.Array  # () int32, policy steps since reset
+    # With domain randomisation only (else None): the episode's draw, the sensors'
+    # drifting offsets (25,) and noise key, and the target before `previous_target`
+    # (where a late action's previous ramp started).
+    variation: Optional[randomize.Variation] = None
+    sensor_offset: Optional[jax.Array] = None
+    sensor_rng: Optional[jax.Array] = None
+    target_before_previous: Optional[jax.Array] = None
 
 
 _METRIC_KEYS = ("termination", "nonfinite", "exo_pitch_rad", "back_vertical_gap_m",
@@ -270,11 +299,20 @@ _METRIC_KEYS = ("termination", "nonfinite", "exo_pitch_rad", "back_vertical_gap_
 class ExoEnv(brax_base.Env):
     """The coupled human-exoskeleton walking task (module docstring); unbatched."""
 
-    def __init__(self, config: EnvConfig = EnvConfig(), model: Optional[physics.CoupledModel] = None):
+    def __init__(self, config: EnvConfig = EnvConfig(), model: Optional[physics.CoupledModel] = None,
+                 wearer_pool: Optional[randomize.WearerPool] = None):
+        """`wearer_pool`: the bodies that randomisation draws from (default: drawn from
+        `config.randomization`'s ranges; its wearer 0 is the nominal one)."""
         if not isinstance(config, EnvConfig):
             raise TypeError(f"config must be an EnvConfig, got {type(config).__name__}")
         self.config = config
         self.model = model if model is not None else physics.CoupledModel()
+        if config.randomization is None and wearer_pool is not None:
+            raise ValueError("a wearer_pool needs EnvConfig.randomization (use RandomizationConfig() for the defaults)")
+        self.wearer_pool = None
+        if config.randomization is not None:
+            self.wearer_pool = wearer_pool or randomize.WearerPool.draw(
+                config.randomization, self.model.exo_design, self.model.config)
         self.delta = load_delta(config.delta, config.delta_file or None)  # (11,)
         self.obs_scale = observation_scale(self.delta)  # (25,)
         self.joint_dof = np.asarray(self.model.actuator_dof)  # (4,) exo qpos = qvel indices
@@ -302,23 +340,53 @@ class ExoEnv(brax_base.Env):
         return self.config.policy_dt_s
 
     def reset(self, rng: jax.Array) -> brax_base.State:
-        """A fresh episode at a uniform random phase and period."""
-        k_phase, k_period = jax.random.split(rng)
+        """A fresh episode at a uniform random phase and period (with randomisation: a
+        new draw, and a uniform speed over `speed_range_kmh` on the drawn wearer)."""
         cfg = self.config
+        if self.wearer_pool is None:
+            k_phase, k_period = jax.random.split(rng)
+            phase0 = jax.random.uniform(k_phase, ())
+            period = jax.random.uniform(k_period, (), minval=cfg.period_min_s, maxval=cfg.period_max_s)
+            return self.reset_to(phase0, period)
+        k_phase, k_speed, k_draw, k_sensor = jax.random.split(rng, 4)
         phase0 = jax.random.uniform(k_phase, ())
-        period = jax.random.uniform(k_period, (), minval=cfg.period_min_s, maxval=cfg.period_max_s)
-        return self.reset_to(phase0, period)
+        speed_lo, speed_hi = cfg.speed_range_kmh
+        speed = jax.random.uniform(k_speed, (), minval=speed_lo, maxval=speed_hi)
+        variation, period = randomize.sample(cfg.randomization, k_draw, self.model, self.wearer_pool, speed)
+        return self.reset_to(phase0, period, variation, k_sensor)
 
-    def reset_to(self, phase0, period_s) -> brax_base.State:
-        """A fresh episode at a given phase (cycles) and period (s)."""
-        phys = self.model.reset(phase0, period_s)
-        hei, gap = self.model.hei_and_back_gap(phys)
+    def model_for(self, variation: Optional[randomize.Variation]) -> physics.CoupledModel:
+        """The episode's CoupledModel: the nominal one, or its draw (`randomize.apply`)."""
+        if self.wearer_pool is None:
+            return self.model
+        if variation is None:
+            variation = randomize.nominal(self.model)
+        return randomize.apply(self.model, self.wearer_pool, variation)
+
+    def reset_to(self, phase0, period_s, variation: Optional[randomize.Variation] = None,
+                 sensor_rng: Optional[jax.Array] = None) -> brax_base.State:
+        """A fresh episode at a given phase (cycles) and period (s); with randomisation,
+        of a given draw (default `randomize.nominal`) and sensor-noise key (default key 0)."""
+        if self.wearer_pool is None and variation is not None:
+            raise ValueError("reset_to: a variation needs EnvConfig.randomization")
+        model = self.model_for(variation)
+        phys = model.reset(phase0, period_s)
+        hei, gap = model.hei_and_back_gap(phys)
         angles = phys.exo_qpos[self.joint_dof]
+        obs = self._observation(phys, hei)
+        extra = {}
+        if self.wearer_pool is not None:
+            variation = randomize.nominal(self.model) if variation is None else variation
+            sensor_rng = jax.random.PRNGKey(0) if sensor_rng is None else sensor_rng
+            sensor_rng, k_noise = jax.random.split(sensor_rng)
+            obs = self._sensed(self._true_observation(phys, hei), variation, variation.obs_offset, k_noise)
+            extra = dict(variation=variation, sensor_offset=variation.obs_offset, sensor_rng=sensor_rng,
+                         target_before_previous=angles)
         pipeline = EnvPipelineState(physics=phys, previous_target=angles, filtered_target=angles,
-                                    step=jnp.zeros((), jnp.int32))
+                                    step=jnp.zeros((), jnp.int32), **extra)
         zero = jnp.zeros((), jnp.float32)
         metrics = {k: zero for k in _METRIC_KEYS}
-        metrics.update(self._state_metrics(phys, hei, gap))
+        metrics.update(self._state_metrics(model, phys, hei, gap))
         info = {"truncation": zero, "hei_sq_mean": hei ** 2}
         n = self.config.substeps_per_step
         if self.config.record_substep_hei:  # the same pytree as `step`'s
@@ -326,30 +394,42 @@ class ExoEnv(brax_base.Env):
             info["grf_substeps"] = jnp.zeros((n, 2), jnp.float32)
         if self.config.record_substep_physics:
             info["physics_substeps"] = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), phys)
-            shapes = jax.eval_shape(self.model.substep, phys, jnp.zeros(self.action_size))[1]
+            shapes = jax.eval_shape(model.substep, phys, jnp.zeros(self.action_size))[1]
             info["substep_info"] = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), shapes)
-        return brax_base.State(
-            pipeline_state=pipeline, obs=self._observation(phys, hei), reward=zero, done=zero,
-            metrics=metrics, info=info)
+        return brax_base.State(pipeline_state=pipeline, obs=obs, reward=zero, done=zero,
+                               metrics=metrics, info=info)
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
         """One policy step: 80 substeps of PD on the interpolated target (or zero torque)."""
-        cfg, model = self.config, self.model
+        cfg = self.config
         ps = state.pipeline_state
+        model = self.model_for(ps.variation)
+        randomized = self.wearer_pool is not None
         action = jnp.asarray(action, jnp.float32)
         if cfg.normalized_actions:
             action = action * constants.ACTION_SCALE_RAD
         increment = jnp.clip(action, -constants.ACTION_SCALE_RAD, constants.ACTION_SCALE_RAD)
         target = ps.physics.exo_qpos[self.joint_dof] + increment  # (4,) rad
-        start = ps.previous_target if cfg.target_interpolation == "ramp" else target
+        ramp = cfg.target_interpolation == "ramp"
+        start = ps.previous_target if ramp else target
         limit = jnp.asarray(self.torque_limit)
+        n = cfg.substeps_per_step
+        if randomized:  # the PD target of each substep, `action_latency_substeps` late
+            previous_start = ps.target_before_previous if ramp else ps.previous_target
+            applied = delayed_targets(previous_start, ps.previous_target, start, target, n,
+                                      ps.variation.action_latency_substeps)
+        else:  # the ramp's share of the way at the end of each substep: 1/n, ..., 1
+            fractions = jnp.arange(1, n + 1, dtype=jnp.float32) / n
+            applied = start + fractions[:, None] * (target - start)  # (n, 4)
+        record_obs = randomized and cfg.randomization.obs_latency_s[1] > 0
 
-        def substep(carry, fraction):
+        def substep(carry, applied_target):
             phys, filtered, max_torque, hei_sum, hei_sq_sum = carry
+            before = phys
             if cfg.control == "passive":
                 torque = jnp.zeros(self.action_size)
             else:
-                filtered = filtered + self.filter_alpha * (start + fraction * (target - start) - filtered)
+                filtered = filtered + self.filter_alpha * (applied_target - filtered)
                 theta, theta_dot = phys.exo_qpos[self.joint_dof], phys.exo_qvel[self.joint_dof]
                 torque = jnp.clip(cfg.pd_p_nm_per_rad * (filtered - theta)
                                   - cfg.pd_d_nms_per_rad * theta_dot, -limit, limit)
@@ -357,18 +437,31 @@ class ExoEnv(brax_base.Env):
             max_torque = jnp.maximum(max_torque, jnp.max(jnp.abs(torque)))
             hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
             recorded = ((info.hei, model.foot_totals(info.contact_normal_n)) if cfg.record_substep_hei else None,
-                        (phys, info) if cfg.record_substep_physics else None)
+                        (phys, info) if cfg.record_substep_physics else None,
+                        self._true_observation(before, info.hei) if record_obs else None)
             return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei ** 2), recorded
 
         n_hei = len(constants.HEI_COMPONENTS)
         carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(n_hei), jnp.zeros(n_hei))
-        # The ramp's share of the way at the end of each substep: 1/n, ..., 1.
-        fractions = jnp.arange(1, cfg.substeps_per_step + 1, dtype=jnp.float32) / cfg.substeps_per_step
-        (phys, filtered, max_torque, hei_sum, hei_sq_sum), (substep_forces, phys_substeps) = jax.lax.scan(
-            substep, carry0, fractions)
+        (phys, filtered, max_torque, hei_sum, hei_sq_sum), (substep_forces, phys_substeps, substep_obs) = (
+            jax.lax.scan(substep, carry0, applied))
 
-        hei, gap = self.model.hei_and_back_gap(phys)
-        obs = self._observation(phys, hei)
+        hei, gap = model.hei_and_back_gap(phys)
+        extra = {}
+        if randomized:
+            true_obs = self._true_observation(phys, hei)
+            if record_obs:  # the signals `obs_latency_substeps` ago: the start of substep n - k (0-based)
+                signals = jnp.concatenate([substep_obs, true_obs[None]])  # (n + 1, 25)
+                true_obs = signals[n - ps.variation.obs_latency_substeps]
+            sensor_rng, k_drift, k_noise = jax.random.split(ps.sensor_rng, 3)
+            v = ps.variation
+            drift = v.obs_drift_std * math.sqrt(cfg.policy_dt_s) * jax.random.normal(k_drift, (randomize.N_OBS,))
+            offset = jnp.clip(ps.sensor_offset + drift, -v.obs_offset_max, v.obs_offset_max)
+            obs = self._sensed(true_obs, v, offset, k_noise)
+            extra = dict(variation=v, sensor_offset=offset, sensor_rng=sensor_rng,
+                         target_before_previous=ps.previous_target)
+        else:
+            obs = self._observation(phys, hei)
         reward_hei = {"end": hei, "mean": hei_sum / cfg.substeps_per_step,
                       "rms": jnp.sqrt(hei_sq_sum / cfg.substeps_per_step)}[cfg.reward_hei]
         finite = jnp.all(jnp.isfinite(obs)) & jnp.all(jnp.isfinite(reward_hei)) & _all_finite(phys)
@@ -380,7 +473,7 @@ class ExoEnv(brax_base.Env):
         r = jnp.where(finite, reward(reward_hei, self.delta), 0.0)
         obs = jnp.where(finite, obs, 0.0)
         f32 = lambda x: x.astype(jnp.float32)
-        metrics = dict(self._state_metrics(phys, hei, gap))
+        metrics = dict(self._state_metrics(model, phys, hei, gap))
         metrics = {k: jnp.where(finite, v, 0.0) for k, v in metrics.items()}
         metrics.update(termination=f32(terminated), nonfinite=f32(~finite),
                        max_abs_torque_nm=f32(max_torque))
@@ -395,16 +488,34 @@ class ExoEnv(brax_base.Env):
             info["physics_substeps"], info["substep_info"] = phys_substeps
         return state.replace(
             pipeline_state=EnvPipelineState(physics=phys, previous_target=target, filtered_target=filtered,
-                                            step=steps),
+                                            step=steps, **extra),
             obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
 
     # --- pieces -----------------------------------------------------------------------
+    def _true_observation(self, phys, hei):
+        """The 25 signals as they are (SI units, unscaled)."""
+        return jnp.concatenate([physics.exo_joint_state(phys), hei]).astype(jnp.float32)
+
     def _observation(self, phys, hei):
-        obs = jnp.concatenate([physics.exo_joint_state(phys), hei]).astype(jnp.float32)
+        return self._scaled(self._true_observation(phys, hei))
+
+    def _scaled(self, obs):
         return obs / self.obs_scale if self.config.scale_observations else obs
 
-    def _state_metrics(self, phys, hei, gap):
-        error = self.model.human_angles(phys)[HUMAN_ANGLE_INDEX] - phys.exo_qpos[self.joint_dof]
+    def _sensed(self, true_obs, variation, offset, rng):
+        """What the sensors report (randomize's sensor model): offset plus white noise,
+        the HEI's in part proportional to |F|; then the fixed scales if asked."""
+        n_exo = randomize.N_OBS - len(constants.HEI_COMPONENTS)
+        relative = jnp.concatenate([jnp.zeros(n_exo), variation.hei_noise_fraction * jnp.abs(true_obs[n_exo:])])
+        std = variation.obs_noise_std + relative
+        return self._scaled(true_obs + offset + std * jax.random.normal(rng, true_obs.shape))
+
+    def human_angles(self, pipeline_state: EnvPipelineState) -> jax.Array:
+        """The wearer's 7 joint angles (gait.JOINT_NAMES) now, of its own (varied) gait."""
+        return self.model_for(pipeline_state.variation).human_angles(pipeline_state.physics)
+
+    def _state_metrics(self, model, phys, hei, gap):
+        error = model.human_angles(phys)[HUMAN_ANGLE_INDEX] - phys.exo_qpos[self.joint_dof]
         return {"exo_pitch_rad": phys.exo_qpos[PITCH_INDEX], "back_vertical_gap_m": gap,
                 "joint_error_rad": jnp.mean(jnp.abs(error)), "hei_abs_mean": jnp.mean(jnp.abs(hei))}
 
@@ -420,17 +531,30 @@ class ExoEnv(brax_base.Env):
         is a physics check and a reference, not a learnable policy. Batched states
         are fine (vmapped inside).
         """
-        def one(phys):
+        def one(ps):
+            phys = ps.physics
             ahead = phys.replace(time_s=phys.time_s + self.config.oracle_lookahead_s)
-            human = self.model.human_angles(ahead)[HUMAN_ANGLE_INDEX]
+            human = self.model_for(ps.variation).human_angles(ahead)[HUMAN_ANGLE_INDEX]
             increment = jnp.clip(human - phys.exo_qpos[self.joint_dof],
                                  -constants.ACTION_SCALE_RAD, constants.ACTION_SCALE_RAD)
             return increment / constants.ACTION_SCALE_RAD if self.config.normalized_actions else increment
 
-        phys = state.pipeline_state.physics
-        for _ in range(phys.time_s.ndim):
+        ps = state.pipeline_state
+        for _ in range(ps.physics.time_s.ndim):
             one = jax.vmap(one)
-        return one(phys)
+        return one(ps)
+
+
+def delayed_targets(previous_start, previous_target, start, target, n: int, latency_substeps) -> jax.Array:
+    """The PD target at the end of each of a step's n substeps, (n, 4), when the command
+    arrives `latency_substeps` (0..n) late: substep i (1..n) takes the interpolation at
+    fraction (i - k) / n of this step's way from `start` to `target`, or, where that is
+    <= 0, of the previous step's way from `previous_start` to `previous_target`. With
+    k = 0 it is this step's interpolation; a later k shifts the whole signal by k substeps."""
+    fraction = (jnp.arange(1, n + 1) - latency_substeps).astype(jnp.float32)[:, None] / n  # (n, 1)
+    now = start + fraction * (target - start)
+    before = previous_start + (fraction + 1.0) * (previous_target - previous_start)
+    return jnp.where(fraction > 0, now, before)
 
 
 def _all_finite(tree) -> jax.Array:

@@ -288,13 +288,51 @@ def angles_rates_accels(series: GaitSeries, time_s, period_s, phase0):
     meant to lie in [constants.PERIOD_MIN_S, constants.PERIOD_MAX_S] (not clipped).
     """
     period_s = jnp.asarray(period_s, series.mean.dtype)
-    phase = phase0 + time_s / period_s
-    w, c, s = _series_terms(series, phase)
-    q = series.mean + c @ series.cos + s @ series.sin
-    dq_dphase = (s * -w) @ series.cos + (c * w) @ series.sin  # rad/cycle
-    d2q_dphase2 = (c * -(w**2)) @ series.cos + (s * -(w**2)) @ series.sin  # rad/cycle^2
+    q, dq_dphase, d2q_dphase2 = _over_phase(series, phase0 + time_s / period_s)
     period = period_s[..., None]
     return q, dq_dphase / period, d2q_dphase2 / period**2
+
+
+def _over_phase(series: GaitSeries, phase):
+    """Angles (rad), d/dphase (rad/cycle) and d2/dphase2 (rad/cycle^2) at `phase`."""
+    w, c, s = _series_terms(series, phase)
+    q = series.mean + c @ series.cos + s @ series.sin
+    dq_dphase = (s * -w) @ series.cos + (c * w) @ series.sin
+    d2q_dphase2 = (c * -(w**2)) @ series.cos + (s * -(w**2)) @ series.sin
+    return q, dq_dphase, d2q_dphase2
+
+
+@flax.struct.dataclass
+class PhaseModulation:
+    """A walking pace that varies in time (domain randomisation): the phase rate is
+    (1 / T) (1 + sum_k a_k sin(2 pi f_k t + p_k)), so speed (stride / period) varies by
+    the same factor; e.g. a slow speed change and a stride-to-stride jitter."""
+
+    amplitude: jnp.ndarray  # (K,) fraction of the mean pace (sum of |a_k| < 1)
+    frequency_hz: jnp.ndarray  # (K,) > 0
+    phase_rad: jnp.ndarray  # (K,)
+
+
+def modulated_phase(time_s, period_s, phase0, modulation: PhaseModulation):
+    """(phase (cycles), its rate (1/s), its acceleration (1/s^2)) at `time_s`, the
+    integral of the modulated rate in closed form (phase0 at time 0)."""
+    a, f, p = modulation.amplitude, modulation.frequency_hz, modulation.phase_rad
+    omega = 2.0 * jnp.pi * f
+    arg = omega * time_s + p
+    phase = phase0 + (time_s + jnp.sum(a * (jnp.cos(p) - jnp.cos(arg)) / omega)) / period_s
+    rate = (1.0 + jnp.sum(a * jnp.sin(arg))) / period_s
+    accel = jnp.sum(a * omega * jnp.cos(arg)) / period_s
+    return phase, rate, accel
+
+
+def modulated_angles_rates_accels(series: GaitSeries, time_s, period_s, phase0, modulation: PhaseModulation):
+    """`angles_rates_accels` at a varying pace (`PhaseModulation`), scalar time: (7,) each;
+    qd = f'(phase) phase', qdd = f''(phase) phase'^2 + f'(phase) phase''."""
+    dtype = series.mean.dtype
+    phase, rate, accel = modulated_phase(jnp.asarray(time_s, dtype), jnp.asarray(period_s, dtype),
+                                         jnp.asarray(phase0, dtype), modulation)
+    q, dq_dphase, d2q_dphase2 = _over_phase(series, phase)
+    return q, dq_dphase * rate, d2q_dphase2 * rate**2 + dq_dphase * accel
 
 
 def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.Path:

@@ -93,21 +93,29 @@ _HINGE_AXIS = {  # see the module docstring
 
 @dataclasses.dataclass(frozen=True)
 class Wearer:
-    """The human: stature and body mass (default GB 10000-1988 P50 male)."""
+    """The human: stature and body mass (default GB 10000-1988 P50 male), and the thigh's
+    and shank's lengths relative to the stature fractions (1 = Drillis & Contini's)."""
 
     stature_m: float = constants.DEFAULT_STATURE_M
     body_mass_kg: float = constants.DEFAULT_BODY_MASS_KG
+    thigh_scale: float = 1.0
+    shank_scale: float = 1.0
 
     def __post_init__(self):
         if not 1.2 <= self.stature_m <= 2.2:
             raise ValueError(f"stature_m={self.stature_m} outside [1.2, 2.2] m")
         if not 30.0 <= self.body_mass_kg <= 150.0:
             raise ValueError(f"body_mass_kg={self.body_mass_kg} outside [30, 150] kg")
+        for name in ("thigh_scale", "shank_scale"):
+            if not 0.8 <= getattr(self, name) <= 1.2:
+                raise ValueError(f"{name}={getattr(self, name)} outside [0.8, 1.2]")
 
     def length(self, name: str) -> float:
-        """A segment length (STATURE_FRACTIONS) or foot dimension (FootCalibration), m."""
+        """A segment length (STATURE_FRACTIONS, the thigh and shank times their scales)
+        or foot dimension (FootCalibration), m."""
         if name in STATURE_FRACTIONS:
-            return STATURE_FRACTIONS[name] * self.stature_m
+            scale = {"thigh": self.thigh_scale, "shank": self.shank_scale}.get(name, 1.0)
+            return STATURE_FRACTIONS[name] * self.stature_m * scale
         return getattr(FOOT_CALIBRATION, name) * self.stature_m
 
     @property

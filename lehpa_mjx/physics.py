@@ -26,6 +26,7 @@ Public entry points: `CoupledModel` (built once), `reset`, `substep`,
 `hei_components`, `hei_and_back_gap`, `exo_joint_state`, `simulate`.
 """
 
+import copy
 import dataclasses
 import functools
 from typing import Callable, NamedTuple
@@ -40,6 +41,11 @@ from mujoco import mjx
 from lehpa_mjx import constants, gait, model as model_lib
 
 CONTACT_MODES = ("penalty", "mujoco")
+# CoupledModel attributes that `CoupledModel.varied` may replace per episode.
+VARIED_FIELDS = frozenset({
+    "mjx_exo", "human", "hei_stiffness", "hei_damping", "back_torsion_stiffness", "back_torsion_damping",
+    "friction_static", "friction_dynamic", "actuator_strength", "joint_damping_extra", "gait",
+    "phase_modulation", "root_offset"})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,6 +248,29 @@ class CoupledModel:
         self.hei_stiffness = np.array([coeff[k][0] for k in kinds])
         self.hei_damping = np.array([coeff[k][1] for k in kinds])
         self.n_hei = len(self.hei_site_ids)
+        # What domain randomisation varies per episode (lehpa_mjx.randomize, `varied`);
+        # the nominal values here. Numpy, so that the nominal model stays constant under jit.
+        self.back_torsion_stiffness = np.float32(constants.BACK_TORSION_STIFFNESS_NM_PER_RAD)
+        self.back_torsion_damping = np.float32(constants.BACK_TORSION_DAMPING_NMS_PER_RAD)
+        self.friction_static = np.float32(constants.FRICTION_STATIC)
+        self.friction_dynamic = np.float32(constants.FRICTION_DYNAMIC)
+        self.actuator_strength = np.ones(len(self.actuator_dof), np.float32)  # applied / commanded torque
+        self.joint_damping_extra = np.zeros(m.nv, np.float32)  # viscous joint friction, N m s/rad
+        self.phase_modulation = None  # gait.PhaseModulation of the walking pace, or None (steady)
+
+    def varied(self, **fields) -> "CoupledModel":
+        """A shallow copy with some of the per-episode fields replaced (arrays, traced
+        ones too, under jit/vmap): mjx_exo, human, hei_stiffness, hei_damping,
+        back_torsion_*, friction_*, actuator_strength, joint_damping_extra, gait,
+        phase_modulation, root_offset. Everything structural stays shared."""
+        unknown = set(fields) - VARIED_FIELDS
+        if unknown:
+            raise ValueError(f"CoupledModel.varied: {sorted(unknown)} are not per-episode fields "
+                             f"({sorted(VARIED_FIELDS)})")
+        out = copy.copy(self)
+        for name, value in fields.items():
+            setattr(out, name, value)
+        return out
 
     # --- pieces of a substep ---------------------------------------------------
     def exo_kinematics(self, qpos, qvel):
@@ -277,7 +306,7 @@ class CoupledModel:
 
     def actuator_qfrc(self, torque):
         """Joint-space force of the 4 motors (constants.ACTION_JOINTS), clipped to their limits."""
-        torque = jnp.clip(torque, -self.actuator_limit, self.actuator_limit)
+        torque = jnp.clip(torque, -self.actuator_limit, self.actuator_limit) * self.actuator_strength
         return jnp.zeros(self.mj_exo.nv).at[self.actuator_dof].add(torque)
 
     def ground_forces(self, pos, vel, anchor_x):
@@ -297,8 +326,8 @@ class CoupledModel:
         anchor_x = jnp.where(in_contact, anchor_x, pos[:, 0])
         stiffness, damping = rows * cfg.friction_stiffness_n_per_m, rows * cfg.friction_damping_ns_per_m
         stick = -stiffness * (pos[:, 0] - anchor_x) - damping * vel[:, 0]
-        slipping = jnp.abs(stick) > constants.FRICTION_STATIC * normal
-        slip = jnp.sign(stick) * constants.FRICTION_DYNAMIC * normal
+        slipping = jnp.abs(stick) > self.friction_static * normal
+        slip = jnp.sign(stick) * self.friction_dynamic * normal
         friction = jnp.where(slipping, slip, stick)
         # A slipping point's anchor moves so that its spring holds the kinetic force.
         new_anchor = jnp.where(slipping, pos[:, 0] + slip / stiffness, anchor_x)
@@ -321,7 +350,7 @@ class CoupledModel:
     def interaction(self, state: PhysicsState, d, points, jacp) -> "Interaction":
         """HEI, ground and knee-stop forces at the start of a substep, before the implicit
         correction (see `Interaction`)."""
-        q, qd, qdd = gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)
+        q, qd, qdd = self.human_joint_motion(state)
         (h_sites, h_pitch), (h_vel, h_pitch_rate) = jax.jvp(
             self.human.sites, (state.human_root_pos, q), (state.human_root_vel, qd))
         n_hei = self.n_hei
@@ -332,12 +361,15 @@ class CoupledModel:
         f_hei = (-self.hei_stiffness[:, None] * (pos2[:n_hei] - h_sites)
                  - self.hei_damping[:, None] * (vel2[:n_hei] - h_vel))
         point_damping = jnp.broadcast_to(self.hei_damping[:, None], (n_hei, 2))  # (n_hei, 2) x, z
-        torque_back = (-constants.BACK_TORSION_STIFFNESS_NM_PER_RAD * (state.exo_qpos[self.pitch_dof] - h_pitch)
-                       - constants.BACK_TORSION_DAMPING_NMS_PER_RAD * (state.exo_qvel[self.pitch_dof] - h_pitch_rate))
-        joint_damping = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(constants.BACK_TORSION_DAMPING_NMS_PER_RAD)
+        torque_back = (-self.back_torsion_stiffness * (state.exo_qpos[self.pitch_dof] - h_pitch)
+                       - self.back_torsion_damping * (state.exo_qvel[self.pitch_dof] - h_pitch_rate))
+        joint_force = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(torque_back)
+        # Viscous joint friction of the exo (zero unless randomised), implicit like every damper.
+        joint_force = joint_force - self.joint_damping_extra * state.exo_qvel
+        joint_damping = jnp.asarray(self.joint_damping_extra).at[self.pitch_dof].add(self.back_torsion_damping)
         stop, stop_damping = self.knee_stop_torque(state.exo_qpos, state.exo_qvel)
         joint_damping = joint_damping.at[self.knee_dofs].add(stop_damping)
-        joint_force = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(torque_back).at[self.knee_dofs].add(stop)
+        joint_force = joint_force.at[self.knee_dofs].add(stop)
         anchor = state.friction_anchor_x
         if self.config.contact == "penalty":
             ground = self.ground_forces(pos2[n_hei:], vel2[n_hei:], anchor)
@@ -416,7 +448,15 @@ class CoupledModel:
 
     def human_angles(self, state: PhysicsState) -> jax.Array:
         """The human's 7 joint angles (gait.JOINT_NAMES) at the state's time."""
-        return gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)[0]
+        return self.human_joint_motion(state)[0]
+
+    def human_joint_motion(self, state: PhysicsState):
+        """The human's joint angles, rates and accelerations (7,) each at the state's time:
+        the reference gait at a steady pace, or with `phase_modulation` where one is set."""
+        if self.phase_modulation is None:
+            return gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)
+        return gait.modulated_angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0,
+                                                  self.phase_modulation)
 
     # --- reset -------------------------------------------------------------------
     def reset(self, phase0, period_s) -> PhysicsState:
@@ -424,7 +464,12 @@ class CoupledModel:
         floor and the stance foot (the lower one) at rest."""
         phase0 = jnp.asarray(phase0, jnp.float32)
         period_s = jnp.asarray(period_s, jnp.float32)
-        q, qd, _ = gait.angles_rates_accels(self.gait, jnp.zeros(()), period_s, phase0)
+        at_start = PhysicsState(
+            exo_qpos=jnp.zeros(self.mj_exo.nq), exo_qvel=jnp.zeros(self.mj_exo.nv),
+            human_root_pos=jnp.zeros(2), human_root_vel=jnp.zeros(2),
+            friction_anchor_x=jnp.zeros(self.n_contact), substep=jnp.zeros((), jnp.int32),
+            time_s=jnp.zeros(()), period_s=period_s, phase0=phase0)
+        q, qd, _ = self.human_joint_motion(at_start)
         qpos = jnp.concatenate([jnp.zeros(2), q])
         qvel = jnp.concatenate([jnp.zeros(2), qd])
         _, points, jacp = self.exo_kinematics(qpos, qvel)

@@ -8,6 +8,10 @@ HEI at every 2 kHz substep (`info["hei_sq_mean"]` of each policy step). The
 window is rounded to whole policy steps (40 ms; under 1 % of 5 cycles). An
 early termination anywhere in warm-up or window marks that speed as failed.
 
+The sweep is the nominal condition: the default wearer and gait, exact and instant
+sensors, whatever randomisation the env config names (lehpa_mjx.robustness runs
+the others).
+
 Controllers: passive (zero torque, the benchmark), oracle (privileged PD
 tracking of the human's joint angles) and the policy under test (obs -> action).
 The PD controllers share one vmapped batch over (controller, speed); passive
@@ -94,13 +98,19 @@ def _rollout(env, action_fn, state, n_steps: int) -> tuple:
             s.info["hei_substeps"] if recorded else s.obs[-len(constants.HEI_COMPONENTS):],
             s.info["grf_substeps"] if recorded else jnp.zeros((0,)),
             s.metrics["termination"], phys.exo_qpos[env.joint_dof],
-            env.model.human_angles(phys)[env_lib.HUMAN_ANGLE_INDEX], phys.time_s)
+            env.human_angles(s.pipeline_state)[env_lib.HUMAN_ANGLE_INDEX], phys.time_s)
     return jax.lax.scan(body, state, None, length=n_steps)
 
 
+def _sweep_config(env_config, control, record_substep_hei):
+    """The sweep's env: the nominal condition (no randomisation: exact, instant sensors,
+    the default wearer and gait; lehpa_mjx.robustness runs the others), no time limit."""
+    return dataclasses.replace(env_config, control=control, time_limit=False, randomization=None,
+                               record_substep_hei=record_substep_hei)
+
+
 def _pd_env(env_config, model=None, record_substep_hei=False):
-    return env_lib.ExoEnv(dataclasses.replace(env_config, control="pd", time_limit=False,
-                                              record_substep_hei=record_substep_hei), model)
+    return env_lib.ExoEnv(_sweep_config(env_config, "pd", record_substep_hei), model)
 
 
 def _start_states(env, plan: _Plan):
@@ -121,8 +131,7 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
     """Passive, oracle and (if given) `policy_fn(obs (25,)) -> action (4,)` at each speed;
     `progress`: a compile line and a bar over the policy steps (on stderr)."""
     pd_env = _pd_env(env_config, model, record_substep_hei=True)
-    passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", time_limit=False,
-                                                     record_substep_hei=True), pd_env.model)
+    passive_env = env_lib.ExoEnv(_sweep_config(env_config, "passive", True), pd_env.model)
     plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
 
     names = ["passive", "oracle"] + (["policy"] if policy_fn is not None else [])
