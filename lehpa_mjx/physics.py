@@ -249,11 +249,12 @@ class CoupledModel:
         self.hei_damping = np.array([coeff[k][1] for k in kinds])
         self.n_hei = len(self.hei_site_ids)
         # What domain randomisation varies per episode (lehpa_mjx.randomize, `varied`);
-        # the nominal values here. Numpy, so that the nominal model stays constant under jit.
-        self.back_torsion_stiffness = np.float32(constants.BACK_TORSION_STIFFNESS_NM_PER_RAD)
-        self.back_torsion_damping = np.float32(constants.BACK_TORSION_DAMPING_NMS_PER_RAD)
-        self.friction_static = np.float32(constants.FRICTION_STATIC)
-        self.friction_dynamic = np.float32(constants.FRICTION_DYNAMIC)
+        # the nominal values here, host constants, so that the nominal model stays
+        # constant under jit (Python floats: exact in reconcile's float64 ground law).
+        self.back_torsion_stiffness = constants.BACK_TORSION_STIFFNESS_NM_PER_RAD
+        self.back_torsion_damping = constants.BACK_TORSION_DAMPING_NMS_PER_RAD
+        self.friction_static = constants.FRICTION_STATIC
+        self.friction_dynamic = constants.FRICTION_DYNAMIC
         self.actuator_strength = np.ones(len(self.actuator_dof), np.float32)  # applied / commanded torque
         self.joint_damping_extra = np.zeros(m.nv, np.float32)  # viscous joint friction, N m s/rad
         self.phase_modulation = None  # gait.PhaseModulation of the walking pace, or None (steady)

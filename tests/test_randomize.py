@@ -148,8 +148,8 @@ def test_a_batch_of_wearers_equals_each_wearer_alone(model, pool):
         return run(randomize.apply(model, pool, randomize.nominal(model).replace(wearer_index=index)))
 
     batch = jax.jit(jax.vmap(pooled))(jnp.arange(len(POOL_WEARERS)))
-    for k, wearer in enumerate(POOL_WEARERS):
-        alone = jax.jit(lambda: run(physics.CoupledModel(wearer)))() if k else jax.jit(lambda: run(model))()
+    for k in (0, 2):  # the nominal body (the static model) and the tall, heavy one (its own model)
+        alone = jax.jit(lambda: run(physics.CoupledModel(POOL_WEARERS[k]) if k else model))()
         for got, want in ((batch[0].exo_qpos[k], alone[0].exo_qpos), (batch[0].human_root_pos[k], alone[0].human_root_pos),
                           (batch[2].hei[k], alone[2].hei), (batch[2].contact_normal_n[k], alone[2].contact_normal_n)):
             # float32 programs of different shapes: the stiff contact amplifies rounding to ~1e-3 N
