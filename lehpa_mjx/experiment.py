@@ -98,9 +98,7 @@ class Evaluation:
 
 
 def evaluation(rms_policy, rms_passive, terminated) -> Evaluation:
-    ratios = np.asarray(metrics.normalised_ratio(rms_policy, rms_passive), np.float64)
-    weighted = np.asarray(metrics.weighted_ratio(ratios, axis=0), np.float64)
-    lam = float(metrics.global_ratio(dict(zip(constants.HEI_COMPONENTS, weighted))))
+    ratios, weighted, lam = metrics.ratios_and_global(rms_policy, rms_passive)
     return Evaluation(np.asarray(rms_policy, np.float64), ratios, weighted,
                       lam if math.isfinite(lam) else math.inf, np.asarray(terminated, bool))
 

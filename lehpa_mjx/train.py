@@ -43,6 +43,7 @@ import tqdm
 
 from lehpa_mjx import config_util, constants, env as env_lib, tensorboard_log
 from lehpa_mjx import td3 as td3_lib
+from lehpa_mjx.eval import metrics, protocol
 
 CONFIG_DIR = constants.REPO_DIR / "experiments" / "configs"
 RUNS_DIR = constants.RUNS_DIR
@@ -60,13 +61,16 @@ class RunConfig:
     eval_every_chunks: int = 0  # 0 = no evaluation
     eval_envs: int = 16  # fixed starts (eval_seed) of the evaluation, one episode each
     eval_seed: int = 12345
+    # > 0: each evaluation also runs the paper's walking-speed sweep (lehpa_mjx.eval's,
+    # this many measured cycles per speed) and logs lambda* (Eq. (9)) beside the episodes.
+    eval_sweep_cycles: int = 0
     devices: int = 1  # the first `devices` devices of the backend share envs and replay data
 
     def __post_init__(self):
         for name, low in (("total_env_steps", 1), ("chunk_iterations", 1),
                           ("checkpoint_every_chunks", 1), ("max_checkpoints", 1),
                           ("eval_every_chunks", 0), ("eval_envs", 1), ("eval_seed", 0),
-                          ("devices", 1)):
+                          ("eval_sweep_cycles", 0), ("devices", 1)):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"RunConfig.{name} must be an int >= {low}, got {value!r}")
@@ -178,7 +182,9 @@ def make_rollout(env: env_lib.ExoEnv, n_envs: int, seed: int):
 
 def make_eval_fn(env: env_lib.ExoEnv, config: TrainConfig):
     """eval_fn(TrainState) -> dict for td3.run_training: the deterministic policy and,
-    for reference, passive mode from the same starts (computed once)."""
+    for reference, passive mode from the same starts (computed once); with
+    `run.eval_sweep_cycles`, also the paper's sweep: `eval_global_ratio` (lambda*,
+    inf where a speed terminated early) and `eval_all_speeds_completed`."""
     networks = td3_lib.make_networks_for(env.observation_size, env.action_size, config.td3)
     rollout = make_rollout(env, config.run.eval_envs, config.run.eval_seed)
     passive_env = env_lib.ExoEnv(dataclasses.replace(env.config, control="passive"), env.model)
@@ -190,17 +196,32 @@ def make_eval_fn(env: env_lib.ExoEnv, config: TrainConfig):
     def policy_rollout(actor_params, normalizer):
         return rollout(lambda s: networks.policy(actor_params, normalizer, s.obs))
 
+    cycles = config.run.eval_sweep_cycles
+    if cycles:
+        passive_rms = protocol.run_sweep(None, env.config, cycles=cycles, model=env.model).rms[0]
+        sweep = jax.jit(protocol.make_policy_sweep(
+            lambda p, obs: networks.policy(p["actor"], p["normalizer"], obs), env.config, cycles=cycles,
+            model=env.model))
+
     def eval_fn(ts) -> dict:
         out = jax.device_get(policy_rollout(ts.learner.actor_params, ts.normalizer))
         row = {f"eval_{k}": float(v) for k, v in out.items()}
         row.update({f"passive_{k}": v for k, v in passive.items()})
         row["eval_hei_vs_passive"] = row["eval_hei_abs_mean"] / max(passive["hei_abs_mean"], 1e-9)
+        if cycles:
+            rms, terminated = jax.device_get(sweep({"actor": ts.learner.actor_params, "normalizer": ts.normalizer}))
+            completed = not bool(terminated.any())
+            lam = metrics.ratios_and_global(rms, passive_rms)[2]
+            row["eval_global_ratio"] = lam if completed and math.isfinite(lam) else math.inf
+            row["eval_all_speeds_completed"] = float(completed)
         return row
 
     return eval_fn
 
 
 # --- summary ---------------------------------------------------------------------------
+EVAL_SUMMARY_KEYS = ("eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return",
+                     "eval_global_ratio")
 def _read_csv(path: pathlib.Path) -> list[dict]:
     if not path.exists():
         return []
@@ -236,8 +257,7 @@ def summarise(run_dir: pathlib.Path, wall_clock_s: float, session_rows=None) -> 
     }
     evals = _read_csv(run_dir / "eval.csv")
     if evals:
-        summary.update({k: evals[-1][k] for k in (
-            "eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return")})
+        summary.update({k: evals[-1][k] for k in EVAL_SUMMARY_KEYS if k in evals[-1]})
         summary["eval_env_steps"] = int(evals[-1]["env_steps"])
     return summary
 
@@ -254,7 +274,9 @@ def _format_summary(s: dict) -> str:
         lines.append(f"  deterministic eval at {s['eval_env_steps']} steps: return {s['eval_return']:.2f} "
                      f"(passive {s['passive_return']:.2f}), "
                      f"termination {s['eval_termination_rate']:.2f}, mean |HEI| / passive "
-                     f"{s['eval_hei_vs_passive']:.3f}")
+                     f"{s['eval_hei_vs_passive']:.3f}"
+                     + (f", lambda* {s['eval_global_ratio']:.3f}" if s.get("eval_global_ratio") is not None
+                        else ", lambda* n/a (a speed terminated early)" if "eval_global_ratio" in s else ""))
     return "\n".join(lines)
 
 
@@ -278,11 +300,12 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
         def eval_fn(ts):
             row = evaluate(ts)
             scalars.write("eval", row, int(ts.iteration) * config.td3.num_envs)
+            lam = f", lambda* {row['eval_global_ratio']:.3f}" if "eval_global_ratio" in row else ""
             tqdm.tqdm.write(
                 f"[{time.perf_counter() - start:7.1f} s] eval: return {row['eval_return']:.2f} "
                 f"(passive {row['passive_return']:.2f}), length {row['eval_length']:.1f}, "
                 f"termination {row['eval_termination_rate']:.2f}, "
-                f"mean |HEI| / passive {row['eval_hei_vs_passive']:.3f}")
+                f"mean |HEI| / passive {row['eval_hei_vs_passive']:.3f}{lam}")
             return row
 
     session_rows = []
@@ -312,9 +335,10 @@ def train(config: TrainConfig, run_dir, resume: bool = False, progress: bool = F
     summary["horizon_steps"] = config.env.horizon_steps
     summary["devices"] = config.run.devices
     if final_eval is not None:  # the final policy (the last eval.csv row may be older)
-        summary.update({k: final_eval[k] for k in (
-            "eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return")})
+        summary.update({k: final_eval[k] for k in EVAL_SUMMARY_KEYS if k in final_eval})
         summary["eval_env_steps"] = summary["env_steps"]
+    if "eval_global_ratio" in summary and not math.isfinite(summary["eval_global_ratio"]):
+        summary["eval_global_ratio"] = None  # strict JSON; inf means a speed terminated early
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -10,6 +10,7 @@ import dataclasses
 import functools
 import json
 import math
+import types
 
 import jax
 import jax.numpy as jnp
@@ -36,10 +37,7 @@ def hand_reward(hei, delta):
     return 0.4 * back + 0.15 * sum(legs)
 
 
-@pytest.fixture(autouse=True)
-def _key_reuse_checks():
-    with jax.debug_key_reuse(True):
-        yield
+pytestmark = pytest.mark.usefixtures("key_reuse_checks")  # tests/conftest.py
 
 
 class CountingEnv(env_lib.ExoEnv):
@@ -333,3 +331,26 @@ def test_config_errors_are_clear(capsys):
         assert config.env.horizon_steps == 125
         assert config.env.substeps_per_step == constants.SUBSTEPS_PER_POLICY_STEP
     assert train_lib.load_config("paper")[1].td3.actor_hidden == (512, 512)
+
+
+def test_make_train_eval_logs_the_papers_lambda(model, monkeypatch):
+    """`run.eval_sweep_cycles`: make train's evaluation adds lambda* of the paper's sweep
+    (the compiled pieces replaced by fakes whose RMS are known: lambda* by hand)."""
+    passive_rms = np.random.default_rng(1).uniform(5.0, 50.0, (5, 11))
+    monkeypatch.setattr(train_lib, "make_rollout", lambda env, n, seed: lambda policy: {
+        "return": 1.0, "length": 125.0, "termination_rate": 0.0, "hei_abs_mean": 2.0})
+    monkeypatch.setattr(train_lib.protocol, "run_sweep", lambda *a, **k: types.SimpleNamespace(
+        rms=np.stack([passive_rms, passive_rms])))
+    # The fake sweep is jitted by make_eval_fn: its terminations travel in the "actor" parameters.
+    monkeypatch.setattr(train_lib.protocol, "make_policy_sweep", lambda *a, **k: lambda params: (
+        0.4 * passive_rms, params["actor"]))
+    config = train_lib.TrainConfig.from_dict({"run": {"eval_every_chunks": 1, "eval_sweep_cycles": 1}})
+    evaluate = train_lib.make_eval_fn(env_lib.ExoEnv(config.env, model), config)
+    state = lambda terminated: types.SimpleNamespace(
+        learner=types.SimpleNamespace(actor_params=jnp.asarray(terminated)), normalizer=None)
+    row = evaluate(state(np.zeros(5, bool)))
+    assert row["eval_global_ratio"] == pytest.approx(0.4) and row["eval_all_speeds_completed"] == 1.0
+    row = evaluate(state(np.array([False, False, True, False, False])))
+    assert row["eval_global_ratio"] == math.inf and row["eval_all_speeds_completed"] == 0.0
+    with pytest.raises(ValueError, match="RunConfig.eval_sweep_cycles"):
+        train_lib.RunConfig(eval_sweep_cycles=-1)

@@ -23,10 +23,7 @@ ACT = len(constants.ACTION_JOINTS)
 ATOL = 1e-6
 
 
-@pytest.fixture(autouse=True)
-def _key_reuse_checks():
-    with jax.debug_key_reuse(True):
-        yield
+pytestmark = pytest.mark.usefixtures("key_reuse_checks")  # tests/conftest.py
 
 
 def _policy(seed, hidden=(16, 8)):

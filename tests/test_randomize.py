@@ -21,10 +21,7 @@ SUBSTEPS = 8  # a short policy step for the env checks
 CONFIG = randomize.RandomizationConfig(wearer_pool_size=3, obs_latency_s=(0.0, 0.004), action_latency_s=(0.0, 0.004))
 
 
-@pytest.fixture(autouse=True)
-def _key_reuse_checks():
-    with jax.debug_key_reuse(True):
-        yield
+pytestmark = pytest.mark.usefixtures("key_reuse_checks")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

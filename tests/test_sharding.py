@@ -36,10 +36,7 @@ SPLIT = (".buffer.data", ".env_state", ".episode_return", ".episode_length")
 REPO_DIR = pathlib.Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def _key_reuse_checks():
-    with jax.debug_key_reuse(True):
-        yield
+pytestmark = pytest.mark.usefixtures("key_reuse_checks")  # tests/conftest.py
 
 
 def _config(**changes) -> train.TD3Config:

@@ -17,10 +17,7 @@ from lehpa_mjx.td3 import replay
 from lehpa_mjx.td3 import train
 
 
-@pytest.fixture(autouse=True)
-def _key_reuse_checks():
-    with jax.debug_key_reuse(True):
-        yield
+pytestmark = pytest.mark.usefixtures("key_reuse_checks")  # tests/conftest.py
 
 
 # --- probe environments (Brax API, unbatched) ----------------------------------------

@@ -139,6 +139,14 @@ def global_ratio(weighted_ratios_by_component, legs=RIGHT_LEG_ONLY):
     return xp.asarray(total)
 
 
+def ratios_and_global(rms_policy, rms_passive, mu=constants.EVAL_SPEED_WEIGHTS):
+    """Eq. (7)-(10) in one go from (n_speeds, n_hei) RMS arrays: (lambda (n_speeds,
+    n_hei), lambda_bar (n_hei,), lambda* (Eq. (9) with Eq. (10)), numpy float64)."""
+    ratios = np.asarray(normalised_ratio(np.asarray(rms_policy, np.float64), np.asarray(rms_passive, np.float64)))
+    weighted = np.asarray(weighted_ratio(ratios, mu, axis=0))
+    return ratios, weighted, float(global_ratio(dict(zip(constants.HEI_COMPONENTS, weighted))))
+
+
 def _finite_or_none(x):
     x = float(x)
     return x if math.isfinite(x) else None
