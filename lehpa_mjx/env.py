@@ -373,9 +373,9 @@ class ExoEnv(brax_base.Env):
         phys = model.reset(phase0, period_s)
         hei, gap = model.hei_and_back_gap(phys)
         angles = phys.exo_qpos[self.joint_dof]
-        obs = self._observation(phys, hei)
-        extra = {}
-        if self.wearer_pool is not None:
+        if self.wearer_pool is None:
+            obs, extra = self._observation(phys, hei), {}
+        else:
             variation = randomize.nominal(self.model) if variation is None else variation
             sensor_rng = jax.random.PRNGKey(0) if sensor_rng is None else sensor_rng
             sensor_rng, k_noise = jax.random.split(sensor_rng)
@@ -414,13 +414,10 @@ class ExoEnv(brax_base.Env):
         start = ps.previous_target if ramp else target
         limit = jnp.asarray(self.torque_limit)
         n = cfg.substeps_per_step
-        if randomized:  # the PD target of each substep, `action_latency_substeps` late
-            previous_start = ps.target_before_previous if ramp else ps.previous_target
-            applied = delayed_targets(previous_start, ps.previous_target, start, target, n,
-                                      ps.variation.action_latency_substeps)
-        else:  # the ramp's share of the way at the end of each substep: 1/n, ..., 1
-            fractions = jnp.arange(1, n + 1, dtype=jnp.float32) / n
-            applied = start + fractions[:, None] * (target - start)  # (n, 4)
+        # The PD target of each substep, `action_latency_substeps` late (randomised only).
+        latency = ps.variation.action_latency_substeps if randomized else 0
+        previous_start = ps.target_before_previous if randomized and ramp else ps.previous_target
+        applied = delayed_targets(previous_start, ps.previous_target, start, target, n, latency)  # (n, 4)
         record_obs = randomized and cfg.randomization.obs_latency_s[1] > 0
 
         def substep(carry, applied_target):

@@ -351,7 +351,7 @@ class CoupledModel:
     def interaction(self, state: PhysicsState, d, points, jacp) -> "Interaction":
         """HEI, ground and knee-stop forces at the start of a substep, before the implicit
         correction (see `Interaction`)."""
-        q, qd, qdd = self.human_joint_motion(state)
+        q, qd, qdd = self.human_joint_motion(state.time_s, state.period_s, state.phase0)
         (h_sites, h_pitch), (h_vel, h_pitch_rate) = jax.jvp(
             self.human.sites, (state.human_root_pos, q), (state.human_root_vel, qd))
         n_hei = self.n_hei
@@ -449,15 +449,14 @@ class CoupledModel:
 
     def human_angles(self, state: PhysicsState) -> jax.Array:
         """The human's 7 joint angles (gait.JOINT_NAMES) at the state's time."""
-        return self.human_joint_motion(state)[0]
+        return self.human_joint_motion(state.time_s, state.period_s, state.phase0)[0]
 
-    def human_joint_motion(self, state: PhysicsState):
-        """The human's joint angles, rates and accelerations (7,) each at the state's time:
-        the reference gait at a steady pace, or with `phase_modulation` where one is set."""
+    def human_joint_motion(self, time_s, period_s, phase0):
+        """The human's joint angles, rates and accelerations (7,) each at `time_s`: the
+        reference gait at a steady pace, or with `phase_modulation` where one is set."""
         if self.phase_modulation is None:
-            return gait.angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0)
-        return gait.modulated_angles_rates_accels(self.gait, state.time_s, state.period_s, state.phase0,
-                                                  self.phase_modulation)
+            return gait.angles_rates_accels(self.gait, time_s, period_s, phase0)
+        return gait.modulated_angles_rates_accels(self.gait, time_s, period_s, phase0, self.phase_modulation)
 
     # --- reset -------------------------------------------------------------------
     def reset(self, phase0, period_s) -> PhysicsState:
@@ -465,12 +464,7 @@ class CoupledModel:
         floor and the stance foot (the lower one) at rest."""
         phase0 = jnp.asarray(phase0, jnp.float32)
         period_s = jnp.asarray(period_s, jnp.float32)
-        at_start = PhysicsState(
-            exo_qpos=jnp.zeros(self.mj_exo.nq), exo_qvel=jnp.zeros(self.mj_exo.nv),
-            human_root_pos=jnp.zeros(2), human_root_vel=jnp.zeros(2),
-            friction_anchor_x=jnp.zeros(self.n_contact), substep=jnp.zeros((), jnp.int32),
-            time_s=jnp.zeros(()), period_s=period_s, phase0=phase0)
-        q, qd, _ = self.human_joint_motion(at_start)
+        q, qd, _ = self.human_joint_motion(jnp.zeros(()), period_s, phase0)
         qpos = jnp.concatenate([jnp.zeros(2), q])
         qvel = jnp.concatenate([jnp.zeros(2), qd])
         _, points, jacp = self.exo_kinematics(qpos, qvel)

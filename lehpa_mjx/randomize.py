@@ -252,6 +252,13 @@ def per_signal(angle, rate, hei_n):
     return jnp.asarray(np.concatenate([exo, hei]), jnp.float32)
 
 
+def speed_change_room(speed_kmh, speed_range_kmh):
+    """The largest slow-pace amplitude (fraction) that keeps `speed_kmh` x (1 +- a) inside
+    `speed_range_kmh` (numpy or jnp)."""
+    v_lo, v_hi = speed_range_kmh
+    return jnp.clip(jnp.minimum(v_hi / speed_kmh - 1.0, 1.0 - v_lo / speed_kmh), 0.0, None)
+
+
 def sample(config: RandomizationConfig, rng: jax.Array, model: physics.CoupledModel, pool: WearerPool,
            speed_kmh, wearer_index=None) -> tuple[Variation, jax.Array]:
     """One episode's draw and its mean gait period (jittable; vmap over `rng` and
@@ -265,9 +272,7 @@ def sample(config: RandomizationConfig, rng: jax.Array, model: physics.CoupledMo
     n_h = model.gait.n_harmonics
     period_s = constants.period_from_speed_kmh(speed_kmh, jnp.asarray(pool.stride_length_m)[wearer])
     # Pace: a slow speed change inside the config's speed range, and a faster jitter.
-    v_lo, v_hi = config.speed_range_kmh
-    room = jnp.clip(jnp.minimum(v_hi / speed_kmh - 1.0, 1.0 - v_lo / speed_kmh), 0.0, None)
-    slow = jnp.minimum(u((), (0.0, config.speed_change)), room)
+    slow = jnp.minimum(u((), (0.0, config.speed_change)), speed_change_room(speed_kmh, config.speed_range_kmh))
     jitter = u((), (0.0, config.period_jitter))
     pace = gait.PhaseModulation(
         amplitude=jnp.stack([slow, jitter]),

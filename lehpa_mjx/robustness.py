@@ -109,8 +109,7 @@ def _with_fields(variation: randomize.Variation, fields, pace_frequency_hz) -> r
 
 def _clip_pace(variation, speed_kmh, config):
     """Keeps a condition's slow speed change inside the config's speed range at this speed."""
-    v_lo, v_hi = config.speed_range_kmh
-    room = max(0.0, min(v_hi / speed_kmh - 1.0, 1.0 - v_lo / speed_kmh))
+    room = randomize.speed_change_room(speed_kmh, config.speed_range_kmh)
     amplitude = variation.pace.amplitude.at[0].set(jnp.minimum(variation.pace.amplitude[0], room))
     return variation.replace(pace=variation.pace.replace(amplitude=amplitude))
 
@@ -155,14 +154,11 @@ def build_suite(config: randomize.RandomizationConfig = randomize.RandomizationC
     rows, periods = [], []
     for c in named:
         w = index[c.wearer]
-        row = []
-        for v in speeds_kmh:
-            period = constants.period_from_speed_kmh(v, float(stride[w]))
-            # Pace terms at fixed, typical frequencies: a 10 s speed cycle, a jitter over 2.5 strides.
-            var = _with_fields(base.replace(wearer_index=jnp.int32(w)), c.fields, (0.1, 0.4 / period))
-            row.append(_clip_pace(var, v, config))
-        rows.append(row)
-        periods.append([constants.period_from_speed_kmh(v, float(stride[w])) for v in speeds_kmh])
+        row_periods = [constants.period_from_speed_kmh(v, float(stride[w])) for v in speeds_kmh]
+        # Pace terms at fixed, typical frequencies: a 10 s speed cycle, a jitter over 2.5 strides.
+        rows.append([_clip_pace(_with_fields(base.replace(wearer_index=jnp.int32(w)), c.fields, (0.1, 0.4 / period)),
+                                v, config) for v, period in zip(speeds_kmh, row_periods)])
+        periods.append(row_periods)
     keys = jax.random.split(jax.random.PRNGKey(seed), max(n_random, 1))
     for k in range(n_random):
         w = index[random_wearers[k]]
@@ -188,11 +184,11 @@ def run_suite(policy_fn: Optional[Callable], suite: Suite, env_config: env_lib.E
     passive_env = env_lib.ExoEnv(dataclasses.replace(base, control="passive"), pd_env.model, suite.pool)
     dt = pd_env.dt
     n_conditions, n_speeds = suite.periods_s.shape
-    step_of = lambda p, c: int(round(c * p / dt))
-    n_steps = max(step_of(p, warmup_cycles + cycles) for p in suite.periods_s.ravel())
+    steps_for = np.vectorize(lambda p, c: protocol.steps_for(p, c, dt))
+    start = steps_for(suite.periods_s, warmup_cycles)[..., None]
+    stop = steps_for(suite.periods_s, warmup_cycles + cycles)[..., None]
+    n_steps = int(stop.max())
     index = np.arange(1, n_steps + 1)
-    start = np.vectorize(step_of)(suite.periods_s, warmup_cycles)[..., None]
-    stop = np.vectorize(step_of)(suite.periods_s, warmup_cycles + cycles)[..., None]
     measured = (index > start) & (index <= stop)  # (C, S, n_steps)
     alive_window = index <= stop
 
@@ -216,14 +212,9 @@ def run_suite(policy_fn: Optional[Callable], suite: Suite, env_config: env_lib.E
         pd = start_states(pd_env)
         return jax.tree.map(lambda x: jnp.stack([x] * len(use_oracle)), pd), start_states(passive_env)
 
-    def record(env, s):
-        return s.info["hei_sq_mean"], s.metrics["termination"]
-
-    def rollout(env, action_fn, state):
-        def body(s, _):
-            s = env.step(s, action_fn(s))
-            return s, record(env, s)
-        return jax.lax.scan(body, state, None, length=CHUNK_STEPS)
+    def rollout(env, action_fn, state):  # the sweep's rollout; the suite keeps what Eq. (6) needs
+        state, out = protocol.rollout(env, action_fn, state, CHUNK_STEPS)
+        return state, (out.hei_sq_mean, out.termination)
 
     def advance(states):
         pd_states, passive_states = states

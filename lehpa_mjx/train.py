@@ -222,6 +222,8 @@ def make_eval_fn(env: env_lib.ExoEnv, config: TrainConfig):
 # --- summary ---------------------------------------------------------------------------
 EVAL_SUMMARY_KEYS = ("eval_return", "eval_termination_rate", "eval_hei_vs_passive", "passive_return",
                      "eval_global_ratio")
+
+
 def _read_csv(path: pathlib.Path) -> list[dict]:
     if not path.exists():
         return []

@@ -87,7 +87,7 @@ class _StepRecord(NamedTuple):
     time_s: jax.Array  # ()
 
 
-def _rollout(env, action_fn, state, n_steps: int) -> tuple:
+def rollout(env, action_fn, state, n_steps: int) -> tuple:
     """(final state, _StepRecord with a leading step axis) of `n_steps` policy steps."""
     def body(s, _):
         s = env.step(s, action_fn(s))
@@ -152,9 +152,9 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
     def advance(states):  # SWEEP_CHUNK_STEPS policy steps of every controller at every speed
         pd_states, passive_states = states
         pd_states, pd_out = jax.vmap(lambda flag, st: jax.vmap(
-            lambda s: _rollout(pd_env, lambda x: pd_action(x, flag), s, SWEEP_CHUNK_STEPS))(st))(
+            lambda s: rollout(pd_env, lambda x: pd_action(x, flag), s, SWEEP_CHUNK_STEPS))(st))(
                 use_oracle, pd_states)
-        passive_states, passive_out = jax.vmap(lambda s: _rollout(
+        passive_states, passive_out = jax.vmap(lambda s: rollout(
             passive_env, passive_env.passive_policy, s, SWEEP_CHUNK_STEPS))(passive_states)
         return (pd_states, passive_states), jax.tree.map(
             lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out)
@@ -189,7 +189,7 @@ def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = en
 
     def sweep(params):
         def one_speed(state):
-            return _rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)[1]
+            return rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)[1]
         out = jax.vmap(one_speed)(_start_states(pd_env, plan))
         terminated = jnp.any((out.termination > 0) & plan.alive_window, axis=-1)
         return _rms_in_window(out.hei_sq_mean, plan.measured), terminated
