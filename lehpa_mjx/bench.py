@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
-from lehpa_mjx import cli, constants, physics, progress as progress_lib
+from lehpa_mjx import cli, progress as progress_lib
+from lehpa_mjx.sim import constants, physics
 
 
 def device_description() -> str:

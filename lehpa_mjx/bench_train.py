@@ -21,7 +21,8 @@ from typing import Mapping, Optional, Sequence
 import jax
 
 from lehpa_mjx import env as env_lib
-from lehpa_mjx import physics, td3
+from lehpa_mjx import td3
+from lehpa_mjx.sim import physics
 from lehpa_mjx import train as train_lib
 
 DEFAULT_ENV_COUNTS = {"gpu": (1024, 4096, 16384), "cpu": (8, 32)}

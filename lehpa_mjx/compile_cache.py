@@ -12,7 +12,7 @@ import pathlib
 
 import jax
 
-from lehpa_mjx import constants
+from lehpa_mjx.sim import constants
 
 ENV_VAR = "LEHPA_COMPILATION_CACHE"
 # Programs that compile faster than this are not worth a disk entry; the env step,

@@ -28,7 +28,7 @@ One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
     substeps (`"rms"`: the exponent is then k mean(F^2) / Delta^2, the square
     the evaluation's Eq. (6) integrates, short heel-strike peaks included). Delta: `"measured"` (0.9 x
     the passive maximum of this model, models/delta_measured.json, written by
-    `python -m lehpa_mjx.passive`) or `"paper"` (constants.PAPER_DELTA, Table 3).
+    `python -m lehpa_mjx.sim.passive`) or `"paper"` (constants.PAPER_DELTA, Table 3).
   * episode: reset at a uniform random phase in [0, 1) and period in
     [PERIOD_MIN_S, PERIOD_MAX_S], human and exo in the same pose. Early
     termination at the end of a policy step on |exo pitch| > pi/9, |back
@@ -36,7 +36,7 @@ One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
     its obs and reward are then zeroed so that nothing non-finite reaches a
     learner). The time limit (`horizon_s`, 5 s = 125 steps) is a truncation:
     `done = 1` for both, `info["truncation"] = 1` only for the time limit.
-  * domain randomisation (`randomization`, off by default; lehpa_mjx.randomize): each
+  * domain randomisation (`randomization`, off by default; lehpa_mjx.sim.randomize): each
     reset draws a wearer from a pool, a gait, strap fit, exo, ground and sensor set
     (`EnvPipelineState.variation`); every step runs the episode's model
     (`model_for`), reports what the sensors would (noise, drifting offsets, latency)
@@ -66,7 +66,8 @@ import numpy as np
 from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 
-from lehpa_mjx import config_util, constants, gait, physics, randomize
+from lehpa_mjx import config_util
+from lehpa_mjx.sim import constants, gait, physics, randomize
 
 CONTROL_MODES = ("pd", "passive")
 DELTA_KINDS = ("measured", "paper")
@@ -137,7 +138,7 @@ class EnvConfig:
     # info["substep_info"] the forces that acted in it (a PhysicsState and a
     # physics.SubstepInfo, leading axis substeps_per_step), for rendering.
     record_substep_physics: bool = False
-    # Domain randomisation (lehpa_mjx.randomize): None = the nominal wearer, gait, exo,
+    # Domain randomisation (lehpa_mjx.sim.randomize): None = the nominal wearer, gait, exo,
     # ground and exact, instant sensors; a RandomizationConfig (or its dict) = a new draw
     # every episode, and speeds (not periods) drawn over the same range on each wearer's stride.
     randomization: Optional[randomize.RandomizationConfig] = None
@@ -248,7 +249,7 @@ def load_delta(kind: str = "measured", path=None) -> np.ndarray:
     if kind != "measured":
         raise ValueError(f"delta={kind!r}; choose one of {DELTA_KINDS}")
     path = pathlib.Path(path) if path else constants.DELTA_MEASURED_JSON
-    hint = (f"`python -m lehpa_mjx.passive --out DIR` writes DIR/{constants.DELTA_MEASURED_JSON.name} "
+    hint = (f"`python -m lehpa_mjx.sim.passive --out DIR` writes DIR/{constants.DELTA_MEASURED_JSON.name} "
             f"(copy it to {constants.DELTA_MEASURED_JSON.parent}), or use delta='paper'")
     if not path.is_file():
         raise FileNotFoundError(f"measured Delta: {path} not found; {hint}")

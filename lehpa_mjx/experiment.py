@@ -49,7 +49,8 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from lehpa_mjx import cli, constants, env as env_lib, export, tensorboard_log
+from lehpa_mjx import cli, env as env_lib, export, tensorboard_log
+from lehpa_mjx.sim import constants
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx import train as train_lib
 from lehpa_mjx.eval import metrics, protocol, report

@@ -56,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from lehpa_mjx import cli, constants
+from lehpa_mjx import cli
+from lehpa_mjx.sim import constants
 from lehpa_mjx import policy_numpy
 from lehpa_mjx.policy_numpy import (BIN_NAME, FORMAT_VERSION, MANIFEST_NAME, PolicyFileError,
                                     load_flat, sha256_file)

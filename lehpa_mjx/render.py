@@ -36,9 +36,10 @@ import mujoco
 import numpy as np
 import tqdm
 
-from lehpa_mjx import cli, constants, env as env_lib, model as model_lib, physics
+from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.sim import constants, model as model_lib, physics
 # By name too: in Trajectory the field `physics` hides the module from the type checker.
-from lehpa_mjx.physics import SubstepInfo
+from lehpa_mjx.sim.physics import SubstepInfo
 from lehpa_mjx.eval import metrics
 
 SUFFIXES = (".mp4", ".gif")

@@ -2,7 +2,7 @@
 
 The robustness suite: the paper's walking-speed sweep (section IV) against passive
 mode, on named conditions (nominal; each randomised factor at the ends of its range,
-lehpa_mjx.randomize) and on `--random` random draws of every factor (fixed seed), with
+lehpa_mjx.sim.randomize) and on `--random` random draws of every factor (fixed seed), with
 the oracle beside the policy. Passive mode, the oracle and the policy run on the same
 condition from the same start, so each condition has its own lambda (Eq. (7)) and
 lambda* (Eq. (9)-(10)).
@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import cli, constants, env as env_lib, gait, model as model_lib, physics, randomize
+from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.sim import constants, gait, model as model_lib, physics, randomize
 from lehpa_mjx import progress as progress_lib
 from lehpa_mjx.eval import metrics, protocol
 

@@ -41,7 +41,8 @@ import jax
 import jax.numpy as jnp
 import tqdm
 
-from lehpa_mjx import cli, config_util, constants, env as env_lib, tensorboard_log
+from lehpa_mjx import cli, config_util, env as env_lib, tensorboard_log
+from lehpa_mjx.sim import constants
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.eval import metrics, protocol
 

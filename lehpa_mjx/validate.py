@@ -39,7 +39,8 @@ import mujoco
 import numpy as np
 from matplotlib.figure import Figure
 
-from lehpa_mjx import cli, constants, env as env_lib, gait, model as model_lib, physics, policy_numpy
+from lehpa_mjx import cli, env as env_lib, policy_numpy
+from lehpa_mjx.sim import constants, gait, model as model_lib, physics
 
 # Bounds of the physics-fidelity issue (quantity -> limit), judged in `check_bounds`.
 BOUNDS = {

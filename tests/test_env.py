@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import cli, constants, env as env_lib, physics
+from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.sim import constants, physics
 from lehpa_mjx import td3
 from lehpa_mjx import train as train_lib
 
@@ -101,7 +102,7 @@ def test_measured_delta_is_the_passive_runs_and_ships_with_the_models(tmp_path):
     assert json.loads(constants.DELTA_MEASURED_JSON.read_text())["delta_measured"] == measured
     np.testing.assert_allclose(env_lib.load_delta("measured"),
                                [measured[c] for c in constants.HEI_COMPONENTS], rtol=1e-6)
-    with pytest.raises(FileNotFoundError, match="lehpa_mjx.passive"):
+    with pytest.raises(FileNotFoundError, match="lehpa_mjx.sim.passive"):
         env_lib.load_delta("measured", tmp_path / "missing.json")
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants
+from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import metrics, report
 
 N_SPEEDS = len(constants.EVAL_SPEEDS_KMH)

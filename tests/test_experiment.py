@@ -7,7 +7,8 @@ import jax
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, experiment, policy_numpy, tensorboard_log
+from lehpa_mjx import experiment, policy_numpy, tensorboard_log
+from lehpa_mjx.sim import constants
 from lehpa_mjx import train as train_lib
 
 N_SPEEDS, N_HEI = len(constants.EVAL_SPEEDS_KMH), len(constants.HEI_COMPONENTS)

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants
-from lehpa_mjx import gait
+from lehpa_mjx.sim import constants
+from lehpa_mjx.sim import gait
 
 J = gait.JOINT_NAMES.index
 FIT_TOL_DEG = 0.3  # per-joint RMS of series minus (gap-corrected) data at DEFAULT_HARMONICS
@@ -221,7 +221,7 @@ def test_read_mot_rejects_missing_endheader(tmp_path):
 
 def test_reference_is_the_data_plus_a_small_committed_correction():
     """load_reference_gait is the IK series plus the reconciled correction of the leg
-    angles (models/gait, lehpa_mjx.reconcile): the trunk untouched, each leg angle
+    angles (models/gait, lehpa_mjx.sim.reconcile): the trunk untouched, each leg angle
     moved by at most a few degrees; add_correction adds by hand-checkable terms and
     refuses a malformed correction by name."""
     raw = gait.load_reference_gait(corrected=False)

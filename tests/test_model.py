@@ -3,14 +3,15 @@
 import mujoco
 import pytest
 
-from lehpa_mjx import constants, model
+from lehpa_mjx.sim import constants, model
 
 
 def test_committed_models_match_the_generator(tmp_path):
     paths = model.write_models(tmp_path)
     for name, path in paths.items():
         committed = constants.MODELS_DIR / f"{name}.xml"
-        assert committed.read_text() == path.read_text(), f"models/{name}.xml is stale: run python -m lehpa_mjx.model"
+        stale = f"models/{name}.xml is stale: run python -m lehpa_mjx.sim.model"
+        assert committed.read_text() == path.read_text(), stale
 
 
 def test_scene_has_every_named_site_and_human_never_collides():

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, gait, passive, physics
+from lehpa_mjx.sim import constants, gait, passive, physics
 
 jax.config.update("jax_debug_key_reuse", True)
 
@@ -235,7 +235,7 @@ def test_no_nan_with_random_torques(model):
 
 
 def test_passive_mode_walks(model):
-    """A short CPU version of `python -m lehpa_mjx.passive`: 3 cycles at the slowest
+    """A short CPU version of `python -m lehpa_mjx.sim.passive`: 3 cycles at the slowest
     and the fastest speed, no early termination, the stance foot holds."""
     speeds = (2.8, 5.6)
     cycles = 3

@@ -1,4 +1,4 @@
-"""Domain randomisation (lehpa_mjx.randomize): every draw inside its range, a batch of
+"""Domain randomisation (lehpa_mjx.sim.randomize): every draw inside its range, a batch of
 pooled wearers equal to each wearer's own model, the gait's varying pace against its
 derivatives, and the sensor model and latencies doing what they say.
 
@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, env as env_lib, gait, model as model_lib, physics, randomize
+from lehpa_mjx import env as env_lib
+from lehpa_mjx.sim import constants, gait, model as model_lib, physics, randomize
 
 POOL_WEARERS = (model_lib.Wearer(), model_lib.Wearer(1.50, 45.0, 0.96, 1.04), model_lib.Wearer(1.88, 92.0, 1.03, 0.97))
 SUBSTEPS = 8  # a short policy step for the env checks

@@ -4,7 +4,8 @@ by its outcome: tests/test_validate.py holds the simulated GRF to subject01's)."
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, gait, physics, reconcile, validate
+from lehpa_mjx import validate
+from lehpa_mjx.sim import constants, gait, physics, reconcile
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, physics, policy_numpy
+from lehpa_mjx import policy_numpy
+from lehpa_mjx.sim import constants, physics
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.eval import protocol
 

@@ -12,7 +12,8 @@ import jax
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, randomize, robustness
+from lehpa_mjx import robustness
+from lehpa_mjx.sim import constants, randomize
 
 
 @pytest.fixture(scope="module")

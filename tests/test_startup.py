@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from lehpa_mjx import compile_cache, constants
+from lehpa_mjx import compile_cache
+from lehpa_mjx.sim import constants
 
 
 def _python(args, tmp_path, **env):
@@ -71,7 +72,7 @@ def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
     (["lehpa_mjx.export", "{tmp}/empty", "--out", "{tmp}/out"], "holds no policy"),
     (["lehpa_mjx.eval", "--policy", "{tmp}/missing", "--out", "{tmp}/out"], "no such file or directory"),
     (["lehpa_mjx.render", "--policy", "{tmp}/missing", "--out", "{tmp}/out.gif"], "no such file or directory"),
-    (["lehpa_mjx.passive", "--out", "{tmp}/a_file/passive"], "Not a directory"),
+    (["lehpa_mjx.sim.passive", "--out", "{tmp}/a_file/passive"], "Not a directory"),
     (["lehpa_mjx.export", "{tmp}/empty", "--out", "{tmp}/out", "--verbose"], "holds no policy"),
 ], ids=["export", "eval", "render", "passive", "export-verbose"])
 def test_an_input_error_is_one_line_and_exit_code_2(tmp_path, args, says):

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import constants, physics, validate
+from lehpa_mjx import validate
+from lehpa_mjx.sim import constants, physics
 
 jax.config.update("jax_debug_key_reuse", True)
 

@@ -38,17 +38,17 @@ def installed(tmp_path_factory):
 
 def test_wheel_ships_its_data_and_runs_outside_the_checkout(installed, tmp_path):
     site, env = installed
-    where = _run([sys.executable, "-c", "import lehpa_mjx.constants as c, lehpa_mjx.env as e; print(c.__file__, "
+    where = _run([sys.executable, "-c", "import lehpa_mjx.sim.constants as c, lehpa_mjx.env as e; print(c.__file__, "
                   "c.MODELS_DIR, c.CONFIGS_DIR, c.IN_CHECKOUT, e.load_delta('measured')[0])"],
                  cwd=tmp_path, env=env, timeout=120).stdout.split()
     assert where[0].startswith(str(site)) and where[3] == "False", where  # not the checkout's copy
     measured = json.loads((REPO_DIR / "models" / "delta_measured.json").read_text())["delta_measured"]
     assert abs(float(where[4]) - measured["T_pitch"]) < 1e-5  # the measured Delta, read from the wheel
-    assert where[1] == str(site / "lehpa_mjx" / "models") and where[2] == str(site / "lehpa_mjx" / "configs")
+    assert where[1] == str(site / "lehpa_mjx" / "sim" / "models") and where[2] == str(site / "lehpa_mjx" / "configs")
     for name in ("scene.xml", "human.xml", "exo.xml", "delta_measured.json", "gait/subject01_walk_IK.mot",
                  "gait/subject01_walk_grf.mot", "gait/reference_correction.json",
                  "anthropometry/deleva1996_male.csv"):
-        assert (site / "lehpa_mjx" / "models" / name).is_file(), name
+        assert (site / "lehpa_mjx" / "sim" / "models" / name).is_file(), name
     assert (site / "lehpa_mjx" / "configs" / "best.json").is_file()
 
     out = tmp_path / "eval"

@@ -13,7 +13,8 @@ import time
 
 import jax
 
-from lehpa_mjx import cli, constants, env as env_lib
+from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import metrics, protocol, report
 
 BUILTIN = ("passive", "oracle")

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import constants
+from lehpa_mjx.sim import constants
 
 RIGHT_LEG_ONLY = "right"  # Eq. (10): left-leg ratios taken equal to the right's
 BOTH_LEGS = "both"  # each leg's own ratios

@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import constants, env as env_lib, progress as progress_lib
+from lehpa_mjx import env as env_lib, progress as progress_lib
+from lehpa_mjx.sim import constants
 
 # Policy steps per call of the sweep's compiled chunk (1.2 s of walking): the progress
 # bar's grain. The last chunk may run past the window; those steps are dropped.

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from lehpa_mjx import constants
+from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import metrics
 
 TERMINATED_MARK = "✗"  # marks a speed at which the controller's episode ended early

@@ -42,7 +42,8 @@ import tqdm
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import config_util, constants
+from lehpa_mjx import config_util
+from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import losses as td3_losses
 from lehpa_mjx.td3 import networks as td3_networks
 from lehpa_mjx.td3 import replay

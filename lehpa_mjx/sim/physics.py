@@ -40,8 +40,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from lehpa_mjx import constants, contact, gait, hei, model as model_lib
-from lehpa_mjx.contact import GroundForces  # also physics.GroundForces, as before
+from lehpa_mjx.sim import constants, contact, gait, hei, model as model_lib
+from lehpa_mjx.sim.contact import GroundForces  # also physics.GroundForces, as before
 
 CONTACT_MODES = ("penalty", "mujoco")
 # CoupledModel attributes that `CoupledModel.varied` may replace per episode.
@@ -243,7 +243,7 @@ class CoupledModel:
         self.hei_stiffness = np.array([coeff[k][0] for k in kinds])
         self.hei_damping = np.array([coeff[k][1] for k in kinds])
         self.n_hei = len(self.hei_site_ids)
-        # What domain randomisation varies per episode (lehpa_mjx.randomize, `varied`);
+        # What domain randomisation varies per episode (lehpa_mjx.sim.randomize, `varied`);
         # the nominal values here, host constants, so that the nominal model stays
         # constant under jit (Python floats: exact in reconcile's float64 ground law).
         self.back_torsion_stiffness = constants.BACK_TORSION_STIFFNESS_NM_PER_RAD

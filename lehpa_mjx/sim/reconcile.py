@@ -24,7 +24,7 @@ The exo lags the wearer through the HEI springs (a fraction of a mm at the feet,
 a few mm at its centre of mass); an outer loop simulates the corrected gait,
 measures those offsets, and refits with them (`--iterations`).
 
-`python -m lehpa_mjx.reconcile --out DIR` writes DIR/reference_correction.json
+`python -m lehpa_mjx.sim.reconcile --out DIR` writes DIR/reference_correction.json
 (the correction, which `gait.load_reference_gait` adds when it is in models/gait:
 `--install` puts it there) and DIR/reconciliation.json (the fit, its residuals and
 the simulated GRF measures after each iteration).
@@ -44,7 +44,8 @@ import mujoco
 import numpy as np
 from scipy import optimize
 
-from lehpa_mjx import cli, constants, gait, physics, validate
+from lehpa_mjx import cli, validate
+from lehpa_mjx.sim import constants, gait, physics
 
 N_PHASES = 400  # collocation grid over one stride
 ROOT_HARMONICS = 24  # of the root trajectory (the correction uses the reference's)

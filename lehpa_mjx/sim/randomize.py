@@ -6,7 +6,7 @@ batch axis, never a recompile).
 Three pieces:
   * `RandomizationConfig`: every range, a documented default (issue 15's ranges);
   * `WearerPool`: the bodies. A wearer's geometry and masses come from the MjSpec
-    builder (lehpa_mjx.model), which is host code, so `WearerPool.draw` builds a pool
+    builder (lehpa_mjx.sim.model), which is host code, so `WearerPool.draw` builds a pool
     of wearers once on the host (stature, mass and thigh/shank proportions drawn from
     the config's ranges with its own seed) and stacks the model fields that differ
     between them; an episode draws an index into the pool. `WearerPool.of` builds one
@@ -31,7 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import config_util, constants, gait, model as model_lib, physics
+from lehpa_mjx import config_util
+from lehpa_mjx.sim import constants, gait, model as model_lib, physics
 
 # Cuffs whose position along their segment is randomised: HEI site indices (HEI_SITES).
 CUFF_SITES = ("back", "thigh_r", "shank_r", "thigh_l", "shank_l")

@@ -19,7 +19,7 @@ in the pelvis frame (OpenSim gait2392's), the floor at the force plates'
 surface. The subject's stature is the fitted thigh / 0.245; model.FOOT_CALIBRATION
 holds the result as fractions of it.
 
-`python -m lehpa_mjx.calibrate --out DIR` writes DIR/calibration.json: the fit,
+`python -m lehpa_mjx.sim.calibrate --out DIR` writes DIR/calibration.json: the fit,
 its residuals, the treadmill belt speed under the stance foot and the stride.
 """
 
@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import interpolate, optimize
 
-from lehpa_mjx import cli, constants, gait, model as model_lib
+from lehpa_mjx import cli
+from lehpa_mjx.sim import constants, gait, model as model_lib
 
 SHANK_PER_THIGH = model_lib.STATURE_FRACTIONS["shank"] / model_lib.STATURE_FRACTIONS["thigh"]
 HIP_IN_PELVIS_M = (-0.0707, -0.0661)  # OpenSim gait2392 hip joint centre in the pelvis frame (x fwd, y up)

@@ -1,6 +1,6 @@
 """Passive mode (all exo joints unpowered), the benchmark: does the pair walk?
 
-`python -m lehpa_mjx.passive --out DIR [--cycles 10] [--speeds 2.8 3.5 ...]`
+`python -m lehpa_mjx.sim.passive --out DIR [--cycles 10] [--speeds 2.8 3.5 ...]`
 simulates the five walking speeds as one vmapped batch from right heel strike
 and writes, into DIR:
   passive.json  per speed: max and RMS of each of the 11 HEI components over the
@@ -8,7 +8,7 @@ and writes, into DIR:
                 stance-foot slide per step, and Delta = 0.9 x max over speeds
                 (the paper's normalisation procedure applied to this model);
   delta_measured.json  that Delta alone, what the env reads as "measured" (a copy
-                lives in models/; lehpa_mjx.constants.DELTA_MEASURED_JSON);
+                lives in models/; lehpa_mjx.sim.constants.DELTA_MEASURED_JSON);
   passive_forces.png  the 11 components over the last cycle, one line per speed.
 """
 
@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import cli, constants, physics, progress as progress_lib
+from lehpa_mjx import cli, progress as progress_lib
+from lehpa_mjx.sim import constants, physics
 
 POINT_LOADED_N = 1.0  # a contact point is loaded above this
 # A foot is in stance while it carries at least this fraction of the pair's weight.
@@ -160,7 +161,7 @@ def run(out_dir, speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = 10, record_
     summary["device"] = jax.devices()[0].device_kind
     (out_dir / "passive.json").write_text(json.dumps(summary, indent=2))
     delta = {"delta_measured": summary["delta_measured"],
-             "source": "python -m lehpa_mjx.passive: 0.9 x the passive maximum over the sweep's speeds"}
+             "source": "python -m lehpa_mjx.sim.passive: 0.9 x the passive maximum over the sweep's speeds"}
     (out_dir / constants.DELTA_MEASURED_JSON.name).write_text(json.dumps(delta, indent=2) + "\n")
     plot_last_cycle(out_dir / "passive_forces.png", speeds_kmh, infos, samples_per_cycle, cycles)
     return summary

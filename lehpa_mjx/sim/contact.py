@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from lehpa_mjx import constants
+from lehpa_mjx.sim import constants
 
 
 class GroundForces(NamedTuple):

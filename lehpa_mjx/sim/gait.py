@@ -33,10 +33,10 @@ time, the stride length fixed: speed = stride length / T
 phase = phase0 + t / T.
 
 The reference is the IK angles' series plus a small correction of the leg angles
-(models/gait/reference_correction.json, `python -m lehpa_mjx.reconcile`) that makes
+(models/gait/reference_correction.json, `python -m lehpa_mjx.sim.reconcile`) that makes
 them consistent with this model's segments and subject01's ground forces.
 
-Run `python -m lehpa_mjx.gait --out DIR` for DIR/reference_gait.png.
+Run `python -m lehpa_mjx.sim.gait --out DIR` for DIR/reference_gait.png.
 """
 
 import argparse
@@ -50,14 +50,15 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import interpolate
 
-from lehpa_mjx import cli, constants
+from lehpa_mjx import cli
+from lehpa_mjx.sim import constants
 
 JOINT_NAMES = ("trunk_pitch", "hip_r", "knee_r", "ankle_r", "hip_l", "knee_l", "ankle_l")
 NUM_JOINTS = len(JOINT_NAMES)
 
 IK_FILE = "subject01_walk_IK.mot"
 GRF_FILE = "subject01_walk_grf.mot"
-CORRECTION_PATH = constants.GAIT_DIR / "reference_correction.json"  # lehpa_mjx.reconcile
+CORRECTION_PATH = constants.GAIT_DIR / "reference_correction.json"  # lehpa_mjx.sim.reconcile
 
 # The sign mapping, the one place: model angle = sign * OpenSim coordinate
 # + tilt_coeff * mean(pelvis_tilt over the stride), degrees before conversion.
@@ -241,7 +242,7 @@ def load_reference_gait(n_harmonics: int = DEFAULT_HARMONICS, ik_path=None, grf_
 
 def add_correction(series: GaitSeries, correction: dict) -> GaitSeries:
     """`series` plus a correction of some joints ({"joints", "mean_rad", "cos_rad" (H, J),
-    "sin_rad" (H, J)}, as lehpa_mjx.reconcile writes it), harmonics beyond the
+    "sin_rad" (H, J)}, as lehpa_mjx.sim.reconcile writes it), harmonics beyond the
     series' dropped."""
     try:
         columns = [JOINT_NAMES.index(j) for j in correction["joints"]]
@@ -252,7 +253,7 @@ def add_correction(series: GaitSeries, correction: dict) -> GaitSeries:
         cos[:h, columns] = np.asarray(correction["cos_rad"])[:h]
         sin[:h, columns] = np.asarray(correction["sin_rad"])[:h]
     except (KeyError, ValueError, TypeError) as e:
-        raise ValueError(f"malformed gait correction ({e!r}); regenerate it with `python -m lehpa_mjx.reconcile`")
+        raise ValueError(f"malformed gait correction ({e!r}); regenerate it with `python -m lehpa_mjx.sim.reconcile`")
     dtype = series.mean.dtype
     return GaitSeries(mean=series.mean + jnp.asarray(mean, dtype), cos=series.cos + jnp.asarray(cos, dtype),
                       sin=series.sin + jnp.asarray(sin, dtype))
@@ -389,7 +390,7 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
     handles = [
         lines.Line2D([], [], color=right, lw=1.8, label="right leg"),
         lines.Line2D([], [], color=left, lw=1.8, label="left leg"),
-        lines.Line2D([], [], color="0.3", lw=1.2, ls="--", label="reconciled reference (lehpa_mjx.reconcile)"),
+        lines.Line2D([], [], color="0.3", lw=1.2, ls="--", label="reconciled reference (lehpa_mjx.sim.reconcile)"),
         lines.Line2D([], [], color="k", lw=1.8, label="trunk"),
         lines.Line2D([], [], color="0.4", lw=1.8, label=f"Fourier series, {series.n_harmonics} harmonics"),
         lines.Line2D([], [], color="0.4", ls="none", marker="o", ms=4, alpha=0.6,
