@@ -16,13 +16,18 @@ __version__ = "0.1.0"
 # its rendering module is first imported, which importing mjx below already does.
 os.environ.setdefault("MUJOCO_GL", "egl")
 if not cli.verbose_requested():
-    # XLA's C++ INFO and WARNING lines; read once, when jaxlib loads.
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    # XLA's C++ log lines below FATAL; read once, when jaxlib loads. Level 3, not 2: XLA
+    # logs its "Very slow compile?" banner (slow_operation_alarm.cc, no flag turns it off)
+    # at ERROR, and its real errors reach Python as exceptions with their messages anyway.
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     # absl's Python logger, through which orbax warns ("Metadata file does not exist").
     # absl.logging first, so that the "absl" logger is its ABSLLogger.
     with contextlib.suppress(ImportError):
         importlib.import_module("absl.logging")
     logging.getLogger("absl").setLevel(logging.ERROR)
+    # asyncio's "Future exception was never retrieved" dumps of orbax's read tasks, after
+    # a corrupt checkpoint that td3.checkpoint has already named in one line.
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     # mujoco.mjx prints "Failed to import warp..." on stdout when the optional Warp backend
     # is absent (it always is here); import it once, quietly.
     with contextlib.redirect_stdout(io.StringIO()):

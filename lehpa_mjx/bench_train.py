@@ -5,7 +5,7 @@ One iteration = one env step of every env (80 physics substeps each), the replay
 insert, the resets of done envs and K gradient updates. Each env count compiles
 and runs one chunk of `iterations` iterations (the warm-up), then times
 `repeats` more chunks (median) with block_until_ready; compile is excluded.
-The learner config is that of `train.load_config(config)` (default: best.json on
+The learner config is that of `training.load_config(config)` (default: best.json on
 a GPU, cpu.json otherwise) with num_envs set, warmup_steps = 0 (every timed
 iteration does its K updates) and `config_overrides` applied.
 
@@ -23,7 +23,7 @@ import jax
 from lehpa_mjx import env as env_lib
 from lehpa_mjx import td3
 from lehpa_mjx.sim import physics
-from lehpa_mjx import train as train_lib
+from lehpa_mjx import training
 
 DEFAULT_ENV_COUNTS = {"gpu": (1024, 4096, 16384), "cpu": (8, 32)}
 
@@ -33,8 +33,8 @@ def bench_train(env_counts: Optional[Sequence[int]] = None, iterations: int = 20
                 devices: Sequence[int] = (1,)) -> dict:
     """env steps/s and gradient updates/s per device count and env count (per device);
     plain JSON-able data."""
-    name, base = train_lib.load_config(config or train_lib.default_config_name())
-    env_counts = tuple(env_counts or DEFAULT_ENV_COUNTS["gpu" if train_lib.on_gpu() else "cpu"])
+    name, base = training.load_config(config or training.default_config_name())
+    env_counts = tuple(env_counts or DEFAULT_ENV_COUNTS["gpu" if training.on_gpu() else "cpu"])
     learner_base = {**base.td3.to_dict(), "warmup_steps": 0, **(config_overrides or {})}
     env = env_lib.ExoEnv(base.env, physics.CoupledModel())
     results = []

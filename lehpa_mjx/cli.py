@@ -18,7 +18,7 @@ INPUT_ERROR_EXIT_CODE = 2
 
 # The user's input is wrong, not the code: a missing or misplaced path, an unwritable
 # --out, a bad value. ValueError covers policy_numpy.PolicyFileError,
-# td3.learner.CheckpointError and the config classes' key and value errors.
+# td3.checkpoint.CheckpointError and the config classes' key and value errors.
 INPUT_ERRORS = (FileNotFoundError, NotADirectoryError, IsADirectoryError, FileExistsError,
                 PermissionError, ValueError)
 
@@ -52,3 +52,36 @@ def run(main_fn: Callable[[Optional[Sequence[str]]], Optional[int]],
         print(f"error: {str(err) or type(err).__name__}", file=sys.stderr)
         return INPUT_ERROR_EXIT_CODE
     return 0 if code is None else code
+
+
+def in_background(fn, *args, **kwargs):
+    """fn(*args, **kwargs) in a daemon thread; returns its concurrent.futures.Future.
+
+    The main thread only waits on the result, so Ctrl-C reaches it at once, where inside
+    an XLA compile it would wait for the compile to end (XLA compiles release the GIL,
+    so several compile side by side). A pool's worker would be joined at exit.
+    """
+    import concurrent.futures
+    import threading
+
+    future: concurrent.futures.Future = concurrent.futures.Future()
+
+    def work():
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as err:  # handed to whoever waits on the result
+            future.set_exception(err)
+    threading.Thread(target=work, daemon=True).start()
+    return future
+
+
+def exit_interrupted_before_training():
+    """Ctrl-C before the first training step: nothing to save; exit code 130 at once.
+
+    Not a normal shutdown: tearing down a daemon thread inside an XLA compile can abort
+    the interpreter ("FATAL: exception not rethrown").
+    """
+    print("interrupted before the first training step: nothing to save", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(130)

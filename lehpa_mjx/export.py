@@ -1,15 +1,16 @@
 """Policy export: the trained actor and its observation normaliser, out of the training stack.
 
-  python -m lehpa_mjx.export RUN_OR_CHECKPOINT_DIR --out DIR [--step N] [--config PATH]
+  python -m lehpa_mjx.export RUN_OR_CHECKPOINT_DIR --out DIR [--step N] [--seed K] [--config PATH]
   python -m lehpa_mjx.export --rehash DIR [DIR ...]
   python -m lehpa_mjx.export --bench DIR [--n 2000] [--results-dir experiments/results]
 
 SOURCE is a run directory (its `policy/`, else its latest checkpoint; with --step
 N, `checkpoints/N/`), a `checkpoints/` directory (latest step), one
 `checkpoints/<step>/` directory, or a `policy/` directory written by
-`td3.learner.export_policy`. The training config is the nearest config.json in
+`td3.checkpoint.export_policy`. A checkpoint of lehpa_mjx.training holds every seed:
+--seed K (default 0) picks one. The training config is the nearest config.json in
 SOURCE or up to three folders above it (--config overrides); td3_config.json
-beside it, where `lehpa_mjx.train` writes one, gives the learner's config.
+beside it, where runs before lehpa_mjx.training wrote one, gives the learner's config.
 
 DIR receives:
   policy.bin   every actor parameter and the normaliser, one little-endian float32
@@ -62,6 +63,7 @@ from lehpa_mjx import policy_numpy
 from lehpa_mjx.policy_numpy import (BIN_NAME, FORMAT_VERSION, MANIFEST_NAME, PolicyFileError,
                                     load_flat, sha256_file)
 from lehpa_mjx.td3 import networks as td3_networks
+from lehpa_mjx.td3 import checkpoint as checkpoint_lib
 from lehpa_mjx.td3 import learner as td3_learner
 
 __all__ = ["FORMAT_VERSION", "PolicyFileError", "export", "export_params", "load_flat",
@@ -69,7 +71,7 @@ __all__ = ["FORMAT_VERSION", "PolicyFileError", "export", "export_params", "load
 
 JAX_NAME = "policy.jax"
 CONFIG_NAME = "config.json"
-TD3_CONFIG_NAME = "td3_config.json"  # lehpa_mjx.train's name for the learner's config
+TD3_CONFIG_NAME = "td3_config.json"  # the learner's config, beside config.json in runs before lehpa_mjx.training
 CONFIG_SEARCH_LEVELS = 3  # folders above SOURCE searched for config.json
 NO_CLIP = float(np.finfo(np.float32).max)  # obs_clip of a policy without a normaliser
 BIN_ORDER = "obs_mean, obs_std, obs_clip, then per layer in order: <layer>/kernel, <layer>/bias"
@@ -79,7 +81,9 @@ FORWARD_MIRRORED = (FORWARD + "; with mirror: action = (action + the same of obs
                     "mirror.observation_index])[:, mirror.action_index]) / 2")
 DEFAULT_PLATFORMS = ("cpu",)  # the exoskeleton's embedded computer
 
-_CHECKPOINT_ITEM = "default"  # orbax CheckpointManager's item folder inside checkpoints/<step>/
+# The item folder of the TrainState inside checkpoints/<step>/: td3.checkpoint's (every seed
+# on a leading axis), or orbax's single item of the runs before lehpa_mjx.training (one seed).
+SEEDED_ITEM, UNSEEDED_ITEM = checkpoint_lib.STATE, "default"
 
 
 # --- where the parameters are ------------------------------------------------------
@@ -90,19 +94,27 @@ class PolicySource:
     item_dir: pathlib.Path  # the orbax item folder (has _METADATA)
     kind: str  # "policy" (export_policy) or "checkpoint" (a full TrainState)
     step: Optional[int]  # env step of a checkpoint
+    seeded: bool = False  # the arrays have a leading seed axis (lehpa_mjx.training)
 
 
 def _is_item(path: pathlib.Path) -> bool:
     return (path / "_METADATA").is_file()
 
 
+def _state_item(step_dir: pathlib.Path) -> Optional[pathlib.Path]:
+    """The TrainState's item folder of checkpoints/<step>/, or None."""
+    return next((step_dir / n for n in (SEEDED_ITEM, UNSEEDED_ITEM) if _is_item(step_dir / n)), None)
+
+
 def _steps(checkpoints: pathlib.Path) -> list[int]:
     return sorted(int(p.name) for p in checkpoints.iterdir()
-                  if p.is_dir() and p.name.isdigit() and _is_item(p / _CHECKPOINT_ITEM))
+                  if p.is_dir() and p.name.isdigit() and _state_item(p) is not None)
 
 
 def _step_source(step_dir: pathlib.Path) -> PolicySource:
-    return PolicySource(step_dir / _CHECKPOINT_ITEM, "checkpoint", int(step_dir.name))
+    item = _state_item(step_dir)
+    assert item is not None
+    return PolicySource(item, "checkpoint", int(step_dir.name), seeded=item.name == SEEDED_ITEM)
 
 
 def resolve_source(path, step: Optional[int] = None) -> PolicySource:
@@ -115,12 +127,12 @@ def resolve_source(path, step: Optional[int] = None) -> PolicySource:
             f"policy source {path} is not a directory (a run, checkpoint or policy directory)")
     if step is not None:
         for checkpoints in (path / "checkpoints", path):
-            if _is_item(checkpoints / str(step) / _CHECKPOINT_ITEM):
+            if _state_item(checkpoints / str(step)) is not None:
                 return _step_source(checkpoints / str(step))
         raise FileNotFoundError(f"no checkpoint of step {step} in {path} or {path / 'checkpoints'}")
-    if _is_item(path / _CHECKPOINT_ITEM) and path.name.isdigit():  # checkpoints/<step>/
+    if _state_item(path) is not None and path.name.isdigit():  # checkpoints/<step>/
         return _step_source(path)
-    if _is_item(path) and path.name == _CHECKPOINT_ITEM and path.parent.name.isdigit():
+    if _is_item(path) and path.name in (SEEDED_ITEM, UNSEEDED_ITEM) and path.parent.name.isdigit():
         return _step_source(path.parent)
     if _is_item(path):  # a policy/ directory
         return PolicySource(path, "policy", None)
@@ -147,8 +159,9 @@ def _item_tree(item_dir: pathlib.Path, checkpointer) -> dict:
     return getattr(tree, "tree", tree)
 
 
-def read_policy_params(source: PolicySource) -> tuple[dict, dict]:
-    """(actor params, normaliser) as numpy trees; of a checkpoint only those leaves are read."""
+def read_policy_params(source: PolicySource, seed: int = 0) -> tuple[dict, dict]:
+    """(actor params, normaliser) as numpy trees; of a checkpoint only those leaves are read,
+    of a checkpoint of several seeds seed `seed`'s."""
     try:
         with ocp.PyTreeCheckpointer() as checkpointer:
             tree = _item_tree(source.item_dir, checkpointer)
@@ -170,7 +183,15 @@ def read_policy_params(source: PolicySource) -> tuple[dict, dict]:
         raise ValueError(f"cannot read the orbax tree {source.item_dir}: {err}") from err
     actor = (restored["learner"]["actor_params"] if source.kind == "checkpoint"
              else restored["actor_params"])
-    return actor, restored["normalizer"]
+    normalizer = restored["normalizer"]
+    if source.seeded:
+        seeds = len(np.asarray(normalizer["count"]))
+        if not 0 <= seed < seeds:
+            raise ValueError(f"--seed {seed}: {source.item_dir} holds seeds 0-{seeds - 1}")
+        actor, normalizer = jax.tree.map(lambda x: x[seed], (actor, normalizer))
+    elif seed:
+        raise ValueError(f"--seed {seed}: {source.item_dir} holds one seed")
+    return actor, normalizer
 
 
 def find_config(item_dir: pathlib.Path,
@@ -205,7 +226,7 @@ def find_config(item_dir: pathlib.Path,
 
 def learner_config(config: Mapping[str, Any], td3_config: Optional[Mapping[str, Any]] = None
                    ) -> tuple[td3_learner.TD3Config, dict]:
-    """(TD3Config, env section) of a run's config.json: a TD3Config's or lehpa_mjx.train's."""
+    """(TD3Config, env section) of a run's config.json: a TD3Config's or a TrainConfig's (sections)."""
     if td3_config is not None:
         td3 = td3_learner.TD3Config.from_dict(td3_config)
     elif isinstance(config.get("td3"), Mapping):
@@ -438,18 +459,19 @@ def export_params(out_dir, actor_params, normalizer, td3_config: td3_learner.TD3
     return manifest
 
 
-def export(source, out_dir, *, step: Optional[int] = None, config_path=None,
+def export(source, out_dir, *, step: Optional[int] = None, seed: int = 0, config_path=None,
            platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
     """Exports the policy of a run, checkpoint or policy directory; returns the manifest."""
     src = resolve_source(source, step)
     config_file, config, td3_json = find_config(src.item_dir, config_path)
     td3_config, env_config = learner_config(config, td3_json)
-    actor_params, normalizer = read_policy_params(src)
+    actor_params, normalizer = read_policy_params(src, seed)
     return export_params(
         out_dir, actor_params, normalizer, td3_config, training_config=config,
         env_config=env_config, td3_config_json=td3_json, platforms=platforms,
         source={"path": str(pathlib.Path(source).absolute()), "item": str(src.item_dir.absolute()),
-                "kind": src.kind, "step": src.step, "config": str(config_file.absolute())})
+                "kind": src.kind, "step": src.step, "seed": seed if src.seeded else None,
+                "config": str(config_file.absolute())})
 
 
 # --- reading policy.jax ------------------------------------------------------------------------
@@ -715,6 +737,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="run, checkpoints, checkpoints/<step> or policy directory")
     parser.add_argument("--out", type=pathlib.Path, help="directory for policy.bin/.json/.jax")
     parser.add_argument("--step", type=int, help="export checkpoints/<step> of a run directory")
+    parser.add_argument("--seed", type=int, default=0, help="the seed of a checkpoint of several (default 0)")
     parser.add_argument("--config", type=pathlib.Path, help="training config.json (default: found)")
     parser.add_argument("--platform", action="append", dest="platforms",
                         help="policy.jax platform (repeatable; default cpu)")
@@ -737,7 +760,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.source is not None:
         if args.out is None:
             parser.error("SOURCE needs --out DIR")
-        manifest = export(args.source, args.out, step=args.step, config_path=args.config,
+        manifest = export(args.source, args.out, step=args.step, seed=args.seed, config_path=args.config,
                           platforms=tuple(args.platforms or DEFAULT_PLATFORMS))
         src = manifest["source"]
         print(f"exported {src['kind']} {src['item']} -> {args.out}/ ({BIN_NAME}: "

@@ -2,9 +2,9 @@
 
   make tensorboard RUN=runs/<name>      (or: tensorboard --logdir runs/<name>)
 
-Both training loops (lehpa_mjx.train, lehpa_mjx.experiment) hand their log rows to
-one `ScalarLog`: every finite number of a row becomes the scalar `<group>/<column>`
-(with `/seed<k>` for a seed of an experiment) at the row's env step, under the
+The training loop (lehpa_mjx.training) hands its log and curve rows to one
+`ScalarLog`: every finite number of a row becomes the scalar `<group>/<column>`
+(with `/seed<k>`, one curve per seed) at the row's env step, under the
 CSV's column names, but `global_ratio` is `lambda_star` (Eq. (9)).
 """
 

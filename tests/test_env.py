@@ -10,7 +10,6 @@ import dataclasses
 import functools
 import json
 import math
-import types
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +20,7 @@ from lehpa_mjx import cli, env as env_lib
 from lehpa_mjx.sim import constants, physics
 from lehpa_mjx import td3
 from lehpa_mjx import train as train_lib
+from lehpa_mjx import training
 
 # Paper Table 3, written out here on purpose (not read from constants).
 TABLE3_W = {"back": 0.4, "thigh": 0.15, "shank": 0.15}
@@ -346,44 +346,21 @@ def test_config_errors_are_clear(capsys):
     with pytest.raises(ValueError, match="EnvConfig.time_limit"):
         env_lib.EnvConfig(time_limit=1)
     with pytest.raises(ValueError, match=r"unknown config section\(s\) \['envs'\]"):
-        train_lib.TrainConfig.from_dict({"envs": {}})
+        training.TrainConfig.from_dict({"envs": {}})
     with pytest.raises(ValueError, match=r"unknown TD3Config key\(s\) \['lr'\]"):
-        train_lib.TrainConfig.from_dict({"td3": {"lr": 1e-3}})
+        training.TrainConfig.from_dict({"td3": {"lr": 1e-3}})
     with pytest.raises(ValueError, match=r"unknown RunConfig key\(s\) \['steps'\]"):
-        train_lib.TrainConfig.from_dict({"run": {"steps": 10}})
+        training.TrainConfig.from_dict({"run": {"steps": 10}})
     with pytest.raises(ValueError, match="td3.action_scale"):
-        train_lib.TrainConfig.from_dict({"env": {"normalized_actions": True}})
+        training.TrainConfig.from_dict({"env": {"normalized_actions": True}})
     # The entry point fails before building or compiling anything: one line, exit code 2.
     assert cli.run(train_lib.main, ["--config", '{"env": {"bogus": 1}}']) == 2
     assert "bogus" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError, match="known names"):
-        train_lib.load_config("no_such_config")
+        training.load_config("no_such_config")
     for name in ("cpu", "gpu", "paper", "best"):
-        _, config = train_lib.load_config(name)
+        _, config = training.load_config(name)
         assert config.env.delta == ("paper" if name == "best" else "measured")
         assert config.env.horizon_steps == 125
         assert config.env.substeps_per_step == constants.SUBSTEPS_PER_POLICY_STEP
-    assert train_lib.load_config("paper")[1].td3.actor_hidden == (512, 512)
-
-
-def test_make_train_eval_logs_the_papers_lambda(model, monkeypatch):
-    """`run.eval_sweep_cycles`: make train's evaluation adds lambda* of the paper's sweep
-    (the compiled pieces replaced by fakes whose RMS are known: lambda* by hand)."""
-    passive_rms = np.random.default_rng(1).uniform(5.0, 50.0, (5, 11))
-    monkeypatch.setattr(train_lib, "make_rollout", lambda env, n, seed: lambda policy: {
-        "return": 1.0, "length": 125.0, "termination_rate": 0.0, "hei_abs_mean": 2.0})
-    monkeypatch.setattr(train_lib.protocol, "run_sweep", lambda *a, **k: types.SimpleNamespace(
-        rms=np.stack([passive_rms, passive_rms])))
-    # The fake sweep is jitted by make_eval_fn: its terminations travel in the "actor" parameters.
-    monkeypatch.setattr(train_lib.protocol, "make_policy_sweep", lambda *a, **k: lambda params: (
-        0.4 * passive_rms, params["actor"]))
-    config = train_lib.TrainConfig.from_dict({"run": {"eval_every_chunks": 1, "eval_sweep_cycles": 1}})
-    evaluate = train_lib.make_eval_fn(env_lib.ExoEnv(config.env, model), config)
-    state = lambda terminated: types.SimpleNamespace(
-        learner=types.SimpleNamespace(actor_params=jnp.asarray(terminated)), normalizer=None)
-    row = evaluate(state(np.zeros(5, bool)))
-    assert row["eval_global_ratio"] == pytest.approx(0.4) and row["eval_all_speeds_completed"] == 1.0
-    row = evaluate(state(np.array([False, False, True, False, False])))
-    assert row["eval_global_ratio"] == math.inf and row["eval_all_speeds_completed"] == 0.0
-    with pytest.raises(ValueError, match="RunConfig.eval_sweep_cycles"):
-        train_lib.RunConfig(eval_sweep_cycles=-1)
+    assert training.load_config("paper")[1].td3.actor_hidden == (512, 512)

@@ -1,15 +1,15 @@
-"""lehpa_mjx.experiment: the goals' logic by hand, and a tiny two-seed run end to end."""
+"""The paper's evaluation during training (lehpa_mjx.eval.selection): the goals' logic by
+hand, and a tiny two-seed run of lehpa_mjx.training end to end, interrupted and resumed."""
 
 import csv
 import json
 
-import jax
 import numpy as np
 import pytest
 
-from lehpa_mjx import experiment, policy_numpy, tensorboard_log
+from lehpa_mjx import policy_numpy, tensorboard_log, training
+from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
-from lehpa_mjx import train as train_lib
 
 N_SPEEDS, N_HEI = len(constants.EVAL_SPEEDS_KMH), len(constants.HEI_COMPONENTS)
 
@@ -21,7 +21,7 @@ def _passive_rms():
 def test_goals_by_hand():
     passive = _passive_rms()
     no_stop = np.zeros(N_SPEEDS, bool)
-    ev = experiment.evaluation(0.4 * passive, passive, no_stop)
+    ev = selection.evaluation(0.4 * passive, passive, no_stop)
     # Every ratio 0.4: lambda* = 0.4 * sum_i w_i sum_j k_ij = 0.4.
     assert ev.global_ratio == pytest.approx(0.4, rel=1e-9)
     assert ev.max_ratio == pytest.approx(0.4) and ev.best_targets_met and ev.paper_target_met
@@ -29,21 +29,21 @@ def test_goals_by_hand():
     worse = 0.4 * passive
     shank_ft = constants.HEI_COMPONENTS.index("F_tRS")
     worse[2, shank_ft] = passive[2, shank_ft]
-    ev = experiment.evaluation(worse, passive, no_stop)
+    ev = selection.evaluation(worse, passive, no_stop)
     assert ev.global_ratio < 0.45 and ev.max_ratio == pytest.approx(1.0)
     assert not ev.best_targets_met and ev.paper_target_met
     # A left-leg component is not a Table 4 component (Eq. (10) takes the right leg).
     left = 0.4 * passive
     left[:, constants.HEI_COMPONENTS.index("F_tLS")] = 2.0 * passive[:, constants.HEI_COMPONENTS.index("F_tLS")]
-    assert experiment.evaluation(left, passive, no_stop).best_targets_met
+    assert selection.evaluation(left, passive, no_stop).best_targets_met
     # An early termination at any speed fails both goals and ranks below completed runs.
     stopped = no_stop.copy()
     stopped[4] = True
-    ev_stop = experiment.evaluation(0.3 * passive, passive, stopped)
+    ev_stop = selection.evaluation(0.3 * passive, passive, stopped)
     assert not ev_stop.paper_target_met and not ev_stop.best_targets_met
-    assert ev_stop.score() < experiment.evaluation(0.9 * passive, passive, no_stop).score()
+    assert ev_stop.score() < selection.evaluation(0.9 * passive, passive, no_stop).score()
     # lambda* of 0.5: the paper's goal, not the best goal.
-    ev = experiment.evaluation(0.5 * passive, passive, no_stop)
+    ev = selection.evaluation(0.5 * passive, passive, no_stop)
     assert ev.paper_target_met and not ev.best_targets_met
 
 
@@ -52,41 +52,47 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
-def test_two_seeds_train_evaluate_and_export(tmp_path):
-    config = train_lib.TrainConfig.from_dict({
+def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
+    """Two seeds, one chunk, a checkpoint; the resume runs the second chunk: the selection,
+    its evaluations and the first time to the paper's target come back from the checkpoint."""
+    config = training.TrainConfig.from_dict({
         "env": {"delta": "paper", "reward_hei": "rms"},
         "td3": {"preset": "smoke", "num_envs": 4, "warmup_steps": 8},
-        "run": {"chunk_iterations": 4}})
-    # vmap over seeds turns td3's lax.conds into selects that run both branches on the
-    # same key and keep one: the key-reuse checker (on globally once test_physics is
-    # imported) reports that as reuse, though no kept result used a key twice. Off
-    # globally, not in a context: the run traces in its compile threads.
-    was_on = jax.config.jax_debug_key_reuse
-    jax.config.update("jax_debug_key_reuse", False)
-    try:
-        summary = experiment.run(config, tmp_path, name="smoke", seeds=2, time_budget_s=3600.0,
-                                 max_env_steps=32, eval_every_s=0.0, eval_cycles=1)
-    finally:
-        jax.config.update("jax_debug_key_reuse", was_on)
+        "run": {"chunk_iterations": 4, "seeds": 2, "total_env_steps": 16, "eval_every_chunks": 1,
+                "eval_cycles": 1, "checkpoint_every_chunks": 1}})
+    first = training.run(config, tmp_path, name="smoke", progress=False)
+    assert first["stopped_by"] == "budget" and first["env_steps_per_seed"] == 16
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["16"]
+    config = config.with_run(total_env_steps=32)
+    summary = training.run(config, tmp_path, name="smoke", resume=True, progress=False)
     assert summary["stopped_by"] == "budget" and summary["env_steps_per_seed"] == 32
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["16", "32"]
     log = _rows(tmp_path / "log.csv")
     assert [(int(r["seed"]), int(r["env_steps"])) for r in log] == [(0, 16), (1, 16), (0, 32), (1, 32)]
     # A chunk in which no episode ended leaves its episode columns empty, never "nan".
     assert "nan" not in (tmp_path / "log.csv").read_text()
     assert all((r["episode_return"] == "") == (float(r["episodes"]) == 0) for r in log)
     curve = _rows(tmp_path / "curve.csv")
-    assert len(curve) == 2 * 3  # an evaluation after each chunk, then the final one
+    # Per seed: after chunk 1 and the first session's final one (both at 16, kept by the
+    # resume), after chunk 2 and the final one (at 32).
+    assert [int(r["env_steps"]) for r in curve if r["seed"] == "0"] == [16, 16, 32, 32]
     assert len(summary["selected"]["global_ratio"]["values"]) == 2
     lam = [float(r["global_ratio"]) for r in curve]
     assert all(np.isfinite(lam)) and summary["oracle_global_ratio"] < 1.0
+    for k in range(2):  # the selected snapshot is the best of all four, resume or not
+        rows = [r for r in curve if int(r["seed"]) == k]
+        best = max(rows, key=lambda r: (r["best_targets_met"] == "True", r["all_speeds_completed"] == "True",
+                                        -float(r["global_ratio"])))
+        assert summary["selected"]["global_ratio"]["values"][k] == pytest.approx(float(best["global_ratio"]))
+        assert summary["selected_env_steps"][k] == int(best["env_steps"])
     # TensorBoard beside log.csv: the same numbers, per seed, at the env step.
     scalars = tensorboard_log.read_scalars(tmp_path)
     for k in range(2):
         rows = [r for r in curve if int(r["seed"]) == k]
         steps, values = zip(*scalars[f"eval/lambda_star/seed{k}"])
-        assert steps == (16, 32, 32)  # after each chunk, then the final evaluation
+        assert steps == (16, 16, 32, 32)
         assert values == pytest.approx([float(r["global_ratio"]) for r in rows], rel=1e-6)
-        assert len(scalars[f"eval/lambda_bar_F_nRS/seed{k}"]) == 3
+        assert len(scalars[f"eval/lambda_bar_F_nRS/seed{k}"]) == 4
         train_rows = [r for r in log if int(r["seed"]) == k]
         for column in ("critic_loss", "actor_loss", "steps_per_s"):
             steps, values = zip(*scalars[f"train/{column}/seed{k}"])

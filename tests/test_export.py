@@ -17,7 +17,7 @@ from lehpa_mjx import cli, export, policy_numpy
 from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.td3 import networks as td3_networks
-from lehpa_mjx.td3 import learner
+from lehpa_mjx.td3 import checkpoint, learner
 
 OBS = len(constants.OBSERVATION_NAMES)
 ACT = len(constants.ACTION_JOINTS)
@@ -49,12 +49,12 @@ def _observations(normalizer, n, seed=1):
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    """A run directory as td3.learner writes it (policy/ + config.json), exported."""
+    """A run directory of the loop before lehpa_mjx.training (policy/ + config.json), exported."""
     config, networks, params, normalizer = _policy(seed=0)
     run_dir = tmp_path_factory.mktemp("run")
     state = types.SimpleNamespace(learner=types.SimpleNamespace(actor_params=params),
                                   normalizer=normalizer)
-    learner.export_policy(run_dir / "policy", state)
+    checkpoint.export_policy(run_dir / "policy", state)
     (run_dir / "config.json").write_text(json.dumps(config.to_dict()))
     out = tmp_path_factory.mktemp("exported")
     manifest = export.export(run_dir, out)
@@ -169,40 +169,53 @@ def test_missing_or_unusable_paths_are_clear_errors(tmp_path):
 
 
 def test_checkpoint_directory_of_a_train_run(tmp_path):
-    """A full TrainState checkpoint (lehpa_mjx.train layout: config.json with sections and
-    td3_config.json, here with env.normalized_actions: the network's [-1, 1] times pi/10);
-    only the actor and normaliser are read."""
-    config, networks, params, normalizer = _policy(seed=3, hidden=(8, 8))
+    """Full TrainState checkpoints: lehpa_mjx.training's (td3.checkpoint, two seeds on a
+    leading axis, config.json with sections, here env.normalized_actions: the network's
+    [-1, 1] times pi/10), and a run's of the loop before (one seed, orbax's single item,
+    td3_config.json beside). Only the actor and normaliser are read."""
     config = learner.TD3Config(actor_hidden=(8, 8), critic_hidden=(8, 8), action_scale=1.0)
     networks = learner.make_networks_for(OBS, ACT, config)
-    learner_state = learner.LearnerState(actor_params=params, critic_params={"w": jnp.ones((2, 3))},
-                                         target_actor_params=params, target_critic_params={},
-                                         actor_opt_state={}, critic_opt_state={},
-                                         grad_updates=jnp.int32(5))
-    state = learner.TrainState(learner=learner_state, normalizer=normalizer,
-                               buffer={"obs": jnp.zeros((16, OBS))}, env_state={},
-                               episode_return=jnp.zeros(2), episode_length=jnp.zeros(2, jnp.int32),
-                               iteration=jnp.int32(10), rng=jnp.zeros(2, jnp.uint32))
-    run_dir = tmp_path / "run"
-    with learner._checkpoint_manager(run_dir / "checkpoints", 2) as manager:
+    seeds = [_policy(seed=s, hidden=(8, 8))[2:] for s in (3, 4)]  # (params, normalizer) each
+
+    def state(params, normalizer):
+        learner_state = learner.LearnerState(
+            actor_params=params, critic_params={"w": jnp.ones((2, 3))}, target_actor_params=params,
+            target_critic_params={}, actor_opt_state={}, critic_opt_state={}, grad_updates=jnp.int32(5))
+        return learner.TrainState(learner=learner_state, normalizer=normalizer,
+                                  buffer={"obs": jnp.zeros((16, OBS))}, env_state={},
+                                  episode_return=jnp.zeros(2), episode_length=jnp.zeros(2, jnp.int32),
+                                  iteration=jnp.int32(10), rng=jnp.zeros(2, jnp.uint32))
+
+    seeded = jax.tree.map(lambda *xs: jnp.stack(xs), *[state(*s) for s in seeds])
+    run_dir, legacy_dir = tmp_path / "run", tmp_path / "legacy"
+    with checkpoint.manager(run_dir / "checkpoints", 2) as manager:
         for step in (20, 40):
-            manager.save(step, args=ocp.args.StandardSave(state))
+            checkpoint.save(manager, step, seeded, {"wall_clock_s": 1.0})
+    with checkpoint.manager(legacy_dir / "checkpoints", 2) as manager:
+        manager.save(40, args=ocp.args.StandardSave(state(*seeds[0])))
     (run_dir / "config.json").write_text(json.dumps(
         {"td3": config.to_dict(), "env": {"normalized_actions": True}}))
-    (run_dir / "td3_config.json").write_text(json.dumps(config.to_dict()))
-    obs = _observations(normalizer, 5)
-    reference = constants.ACTION_SCALE_RAD * np.asarray(
-        networks.policy(params, normalizer, jnp.asarray(obs)))
-    for source, step in ((run_dir, 40), (run_dir / "checkpoints" / "20", 20)):
-        manifest = export.export(source, tmp_path / f"out{step}")
+    (legacy_dir / "config.json").write_text(json.dumps({"env": {"normalized_actions": True}}))
+    (legacy_dir / "td3_config.json").write_text(json.dumps(config.to_dict()))
+
+    def reference(k, obs):
+        params, normalizer = seeds[k]
+        return constants.ACTION_SCALE_RAD * np.asarray(networks.policy(params, normalizer, jnp.asarray(obs)))
+
+    for source, step, seed in ((run_dir, 40, 1), (run_dir / "checkpoints" / "20", 20, 0), (legacy_dir, 40, 0)):
+        out = tmp_path / f"out_{source.name}_{seed}"
+        manifest = export.export(source, out, seed=seed)
         assert manifest["source"]["kind"] == "checkpoint" and manifest["source"]["step"] == step
-        assert manifest["td3_config"] == config.to_dict()
+        assert export.learner_config(manifest["training_config"], manifest["td3_config"])[0] == config
         assert manifest["action_scale"] == pytest.approx(constants.ACTION_SCALE_RAD, rel=1e-12)
-        np.testing.assert_allclose(export.load_flat(tmp_path / f"out{step}")(obs), reference,
-                                   atol=ATOL, rtol=0)
+        obs = _observations(seeds[seed][1], 5)
+        np.testing.assert_allclose(export.load_flat(out)(obs), reference(seed, obs), atol=ATOL, rtol=0)
     with pytest.raises(FileNotFoundError, match="step 30"):
         export.export(run_dir, tmp_path / "x", step=30)
-
+    with pytest.raises(ValueError, match="holds seeds 0-1"):
+        export.export(run_dir, tmp_path / "x", seed=2)
+    with pytest.raises(ValueError, match="holds one seed"):
+        export.export(legacy_dir, tmp_path / "x", seed=1)
 
 def test_cli_export_then_bench(exported, tmp_path, capsys):
     out = tmp_path / "cli"

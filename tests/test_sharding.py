@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 
 from lehpa_mjx import train as train_lib  # the `make train` entry point
-from lehpa_mjx.td3 import learner, replay
+from lehpa_mjx import training
+from lehpa_mjx.td3 import checkpoint, learner, replay
 
 DEVICES = 4
 CHUNKS, ITERATIONS = 3, 40  # 120 iterations of 8 envs; updates from iteration 8 on
@@ -58,11 +59,14 @@ def _leaves(tree) -> dict:
     return out
 
 
-def _layout(tree) -> dict:
-    """{path: global shape, replicated?, [(device id, index, shape) per addressable shard]}."""
+def _layout(tree, seeded: bool = False) -> dict:
+    """{path: global shape, replicated?, [(device id, index, shape) per addressable shard]};
+    `seeded`: of a state with lehpa_mjx.training's leading seed axis, which is left out."""
+    cut = 1 if seeded else 0
+
     def one(x):
-        return {"shape": list(x.shape), "replicated": x.sharding.is_fully_replicated,
-                "shards": [(s.device.id, [(i.start, i.stop) for i in s.index], list(s.data.shape))
+        return {"shape": list(x.shape[cut:]), "replicated": x.sharding.is_fully_replicated,
+                "shards": [(s.device.id, [(i.start, i.stop) for i in s.index[cut:]], list(s.data.shape[cut:]))
                            for s in x.addressable_shards]}
     return {jax.tree_util.keystr(p): one(x) for p, x in jax.tree_util.tree_leaves_with_path(tree)}
 
@@ -77,8 +81,8 @@ def _collectives(hlo: str) -> dict:
 
 
 def _sharded_runs(out_dir: pathlib.Path) -> None:
-    """1 and 4 devices, CHUNKS chunks each; then run_training on 4 devices for two
-    chunks, checkpointed, resumed on 2 for the third. Writes runs.npz, report.json."""
+    """1 and 4 devices, CHUNKS chunks each; then lehpa_mjx.training's loop on 4 devices
+    for two chunks, checkpointed, resumed on 2 for the third. Writes runs.npz, report.json."""
     import test_td3  # the probe envs; tests/ is on sys.path (this script's folder)
 
     env, config = test_td3.BanditEnv(), _config()
@@ -100,13 +104,17 @@ def _sharded_runs(out_dir: pathlib.Path) -> None:
         arrays.update({f"{devices}/state/{k}": v for k, v in _leaves(ts).items()})
 
     run_dir, steps = out_dir / "run", ITERATIONS * config.num_envs
-    learner.run_training(env, config, run_dir, 2 * steps, ITERATIONS, checkpoint_every_chunks=1,
-                       progress=False, mesh=learner.make_mesh(DEVICES))
-    restored = learner.load_checkpoint(run_dir, env, config, mesh=learner.make_mesh(DEVICES))
-    report["layout_restored"] = _layout(restored)
-    resumed = learner.run_training(env, config, run_dir, CHUNKS * steps, ITERATIONS, resume=True,
-                                 progress=False, mesh=learner.make_mesh(2))
-    arrays.update({f"resumed/state/{k}": v for k, v in _leaves(resumed).items()})
+
+    def run(chunks, devices):
+        return training.RunConfig(total_env_steps=chunks * steps, chunk_iterations=ITERATIONS,
+                                  checkpoint_every_chunks=1, devices=devices)
+
+    jax.config.update("jax_debug_key_reuse", False)  # the loop vmaps over seeds (tests/conftest.py)
+    training.train(env, config, run(2, DEVICES), run_dir, progress=False)
+    abstract = training.make_programs(env, config, run(2, DEVICES)).abstract_state
+    report["layout_restored"] = _layout(checkpoint.load(run_dir, abstract).state, seeded=True)
+    resumed = training.train(env, config, run(CHUNKS, 2), run_dir, resume=True, progress=False).state
+    arrays.update({f"resumed/state/{k}": v[0] for k, v in _leaves(resumed).items()})
 
     try:
         learner.make_train(env, _config(data_shards=2), learner.make_mesh(DEVICES))
@@ -210,7 +218,7 @@ def test_data_shards_must_divide_the_sizes_and_devices_the_shards():
     with pytest.raises(ValueError, match=f"{len(jax.devices()) + 1} devices asked for"):
         learner.make_mesh(len(jax.devices()) + 1)
     with pytest.raises(ValueError, match=r"td3\.data_shards \(2\) must be a multiple of run\.dev"):
-        train_lib.TrainConfig.from_dict({"td3": {"data_shards": 2}, "run": {"devices": 4}})
+        training.TrainConfig.from_dict({"td3": {"data_shards": 2}, "run": {"devices": 4}})
     with pytest.raises(ValueError, match=r"td3\.data_shards \(1\) must be a multiple of run\.dev"):
         train_lib.main(["--config", "cpu", "--devices", "3"])  # before anything compiles
 

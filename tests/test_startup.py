@@ -23,6 +23,19 @@ def test_help_prints_usage_and_nothing_else(tmp_path):
     assert "warp" not in out.stdout.lower() and out.stderr == ""
 
 
+def test_xla_log_lines_are_off_unless_verbose(tmp_path):
+    """XLA's C++ log below FATAL (its "Very slow compile?" banner is an ERROR line) is off by
+    default, set before jaxlib loads; a level the user set is kept."""
+    code = "import os, lehpa_mjx, jax; print(os.environ['TF_CPP_MIN_LOG_LEVEL'])"
+    env = {k: v for k, v in os.environ.items() if k not in ("TF_CPP_MIN_LOG_LEVEL", "LEHPA_VERBOSE")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                         env=env, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "3", (out.stdout, out.stderr)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                         env={**env, "TF_CPP_MIN_LOG_LEVEL": "1"}, timeout=300)
+    assert out.stdout.strip() == "1", (out.stdout, out.stderr)
+
+
 def test_rendering_is_headless_by_default(tmp_path):
     """Importing the package picks mujoco's EGL backend unless MUJOCO_GL says otherwise:
     mujoco chooses when its rendering module is imported, which importing mjx does."""

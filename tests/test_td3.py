@@ -1,9 +1,8 @@
 """TD3 learner tests: hand-computed losses, replay buffer, probe environments with
-known optimal Q, termination vs truncation, tracing, checkpoint resume, config."""
+known optimal Q, termination vs truncation, tracing, config (the host loop, its
+checkpoints and resume: test_training.py)."""
 
-import csv
 import json
-import shutil
 
 import jax
 import jax.numpy as jnp
@@ -269,7 +268,7 @@ def test_truncation_bootstraps_and_termination_does_not(truncate, q1, q0):
     assert metrics["episode_length"] == 2.0 and metrics["episode_return"] == 1.0
 
 
-# --- tracing, checkpoints, NaN, config ---------------------------------------------------
+# --- tracing, config ----------------------------------------------------------------------
 def test_env_step_traced_once_across_chunks():
     env = CountingEnv()
     config = learner.TD3Config(**{**TINY, "warmup_steps": 16})
@@ -281,145 +280,6 @@ def test_env_step_traced_once_across_chunks():
     assert int(metrics["iteration"]) == 12
     # 2 warmup iterations, then K = 1 update per iteration; actor every 2nd update.
     assert int(metrics["grad_updates"]) == 10
-
-
-SMALL = dict(num_envs=4, batch_size=16, buffer_capacity=256, warmup_steps=16,
-             actor_hidden=(8, 8), critic_hidden=(8, 8), action_scale=1.0, seed=3)
-
-
-@pytest.fixture(scope="module")
-def straight_run(tmp_path_factory):
-    """Three chunks of 5 iterations on ChainEnv, a checkpoint after each (env steps 20, 40, 60)."""
-    env = ChainEnv(truncate=True)
-    config = learner.TD3Config(**SMALL)
-    run_dir = tmp_path_factory.mktemp("straight")
-    with jax.debug_key_reuse(True):
-        final = learner.run_training(
-            env, config, run_dir, 3 * 5 * config.num_envs, 5, checkpoint_every_chunks=1,
-            eval_fn=lambda ts: {"iteration": int(ts.iteration)}, eval_every_chunks=1,
-            progress=False)
-    return env, config, run_dir, final
-
-
-def _assert_same_state(a, b):
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
-            x, y = jax.random.key_data(x), jax.random.key_data(y)
-        np.testing.assert_array_equal(x, y)
-
-
-def _rows(run_dir, skip=("wall_time_s", "steps_per_s")):
-    return [{k: v for k, v in r.items() if k not in skip}
-            for r in csv.DictReader((run_dir / "log.csv").open())]
-
-
-def test_interrupt_then_resume_continues_exactly(tmp_path, straight_run):
-    env, config, straight_dir, straight = straight_run
-    steps_per_chunk = 5 * config.num_envs
-    eval_rows = list(csv.DictReader((straight_dir / "eval.csv").open()))
-    assert [int(r["iteration"]) for r in eval_rows] == [5, 10, 15]
-
-    def interrupt_after_first_chunk(row, ts):
-        if row["env_steps"] == steps_per_chunk:
-            raise KeyboardInterrupt
-
-    run_dir = tmp_path / "resumed"
-    with pytest.raises(KeyboardInterrupt):
-        learner.run_training(env, config, run_dir, 3 * steps_per_chunk, 5, checkpoint_every_chunks=2,
-                           log_fn=interrupt_after_first_chunk, progress=False)
-    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [steps_per_chunk]
-    with pytest.raises(ValueError, match="resume=True"):
-        learner.run_training(env, config, run_dir, 3 * steps_per_chunk, 5, progress=False)
-    resumed = learner.run_training(env, config, run_dir, 3 * steps_per_chunk, 5, resume=True,
-                                 checkpoint_every_chunks=2, progress=False)
-    # The cadence of the whole run (chunk 2), not of the resume (its chunk 2 is the run's 3rd).
-    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [20, 40, 60]
-
-    assert int(resumed.iteration) == int(straight.iteration) == 15
-    _assert_same_state(straight, resumed)
-    rows = _rows(run_dir)
-    assert rows == _rows(straight_dir)
-    assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
-    assert learner.TD3Config.from_dict(json.loads((run_dir / "config.json").read_text())) == config
-
-    policy, params = learner.load_policy(run_dir / "policy", config, 1, 1)
-    obs = jnp.asarray([[0.0], [1.0]])
-    networks = learner.make_networks_for(1, 1, config)
-    np.testing.assert_array_equal(
-        policy(params, obs), networks.policy(resumed.learner.actor_params, resumed.normalizer, obs))
-
-
-def _two_checkpoints(straight_dir, tmp_path):
-    """A copy of the straight run stopped after its second checkpoint: steps 20 and 40."""
-    run_dir = shutil.copytree(straight_dir, tmp_path / "run")
-    shutil.rmtree(run_dir / "checkpoints" / "60")
-    shutil.rmtree(run_dir / "policy")
-    return run_dir
-
-
-def test_resume_falls_back_past_a_corrupt_checkpoint(tmp_path, straight_run, capsys):
-    """The newest of two checkpoints truncated (a partly written file): the resume names the
-    step and the file, sets it aside, and continues exactly from the older one."""
-    env, config, straight_dir, straight = straight_run
-    run_dir = _two_checkpoints(straight_dir, tmp_path)
-    data = max((run_dir / "checkpoints" / "40" / "default" / "d").iterdir(),
-               key=lambda f: f.stat().st_size)
-    data.write_bytes(data.read_bytes()[:data.stat().st_size // 2])
-
-    restored = learner.load_checkpoint(run_dir, env, config)  # read only: nothing moved
-    assert int(restored.iteration) == 5
-    err = capsys.readouterr().err
-    assert f"warning: checkpoint 40 is corrupt or partial: {data}: OUT_OF_RANGE" in err
-    assert f"using checkpoint 20, the newest intact one in {run_dir / 'checkpoints'}" in err
-    with pytest.raises(learner.CheckpointError, match=f"checkpoint 40 is corrupt or partial: {data}"):
-        learner.load_checkpoint(run_dir, env, config, step=40)
-
-    resumed = learner.run_training(env, config, run_dir, 60, 5, resume=True, progress=False)
-    err = capsys.readouterr().err
-    assert f"checkpoint 40 is corrupt or partial: {data}" in err
-    assert f"moved checkpoint 40 to {run_dir / 'checkpoints' / '40.corrupt'}" in err
-    assert f"resuming from checkpoint 20, the newest intact one in {run_dir / 'checkpoints'}" in err
-    _assert_same_state(straight, resumed)
-    assert _rows(run_dir) == _rows(straight_dir)
-    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["20", "40.corrupt", "60"]
-
-
-def test_resume_from_a_chosen_step(tmp_path, straight_run, capsys):
-    """resume_step (lehpa_mjx.train --resume DIR --step N) continues exactly from that
-    checkpoint; the newer ones are set aside, as orbax saves no step below its latest."""
-    env, config, straight_dir, straight = straight_run
-    run_dir = _two_checkpoints(straight_dir, tmp_path)
-    with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 30 .* saved steps: \[20, 40\]"):
-        learner.run_training(env, config, run_dir, 60, 5, resume=True, resume_step=30,
-                           progress=False)
-    resumed = learner.run_training(env, config, run_dir, 60, 5, resume=True, resume_step=20,
-                                 progress=False)
-    assert f"moved checkpoint 40 to {run_dir / 'checkpoints' / '40.rolled_back'}" in \
-        capsys.readouterr().err
-    _assert_same_state(straight, resumed)
-    assert _rows(run_dir) == _rows(straight_dir)
-    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == [
-        "20", "40.rolled_back", "60"]
-
-
-def test_train_cli_step_needs_resume(capsys):
-    from lehpa_mjx import train as train_cli
-
-    with pytest.raises(SystemExit):
-        train_cli.main(["--step", "20"])
-    assert "--step N needs --resume RUN_DIR" in capsys.readouterr().err
-
-
-def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
-    config = learner.TD3Config(**SMALL)
-    with pytest.raises(FloatingPointError, match="non-finite"):
-        learner.run_training(NanEnv(), config, tmp_path, 10_000, 10, checkpoint_every_chunks=1,
-                           progress=False)
-    # Chunks end at 10 and 20 iterations; the reward is NaN in the third chunk.
-    steps = sorted(int(p.name) for p in (tmp_path / "checkpoints").iterdir())
-    assert steps == [10 * config.num_envs, 20 * config.num_envs]
-    restored = learner.load_checkpoint(tmp_path, NanEnv(), config)
-    assert int(restored.iteration) == 20
 
 
 def test_config_validation():
@@ -443,14 +303,3 @@ def test_config_validation():
     assert learner.TD3Config.from_dict(json.loads(json.dumps(config.to_dict()))) == config
     assert learner.PRESETS["paper"].actor_hidden == (512, 512)
     assert learner.PRESETS["paper"].critic_hidden == (512, 512)
-
-
-def test_csv_log_leaves_nothing_to_report_empty(tmp_path):
-    """A mean over no finished episode (nan) is written as an empty field, not "nan"."""
-    log = learner.CsvLog(tmp_path / "log.csv", ["env_steps", "episode_return", "critic_loss"])
-    log.write({"env_steps": 16, "episode_return": float("nan"), "critic_loss": np.float32(0.5)})
-    log.write({"env_steps": 32, "episode_return": np.float32("nan"), "critic_loss": 0.25})
-    log.close()
-    rows = list(csv.DictReader((tmp_path / "log.csv").open()))
-    assert [r["episode_return"] for r in rows] == ["", ""]
-    assert [float(r["critic_loss"]) for r in rows] == [0.5, 0.25]

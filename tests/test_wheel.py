@@ -7,8 +7,10 @@ checkout: the eval of the committed exported policy (passive and oracle run besi
 import json
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
+import zipfile
 
 import pytest
 
@@ -26,9 +28,13 @@ def _run(args, cwd, env, timeout):
 def installed(tmp_path_factory):
     """(site dir holding the installed wheel, env for a subprocess that imports it)."""
     wheels, site = tmp_path_factory.mktemp("wheels"), tmp_path_factory.mktemp("site")
+    shutil.rmtree(REPO_DIR / "build", ignore_errors=True)  # setuptools reuses build/lib, stale modules too
     _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--wheel-dir", str(wheels),
           str(REPO_DIR)], cwd=wheels, env=dict(os.environ), timeout=600)
     wheel, = wheels.glob("lehpa_mjx-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "lehpa_mjx/sim/physics.py" in names and "lehpa_mjx/sim/models/scene.xml" in names
+    assert "lehpa_mjx/physics.py" not in names and not [n for n in names if n.startswith("lehpa_mjx/models/")]
     _run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site), str(wheel)],
          cwd=wheels, env=dict(os.environ), timeout=300)
     # PYTHONPATH puts the installed copy ahead of the checkout's editable finder.

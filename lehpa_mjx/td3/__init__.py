@@ -2,25 +2,22 @@
 
 networks.py: actor, twin critic, observation normaliser. replay.py: circular
 buffer pytree. losses.py: `make_losses`. learner.py: `TD3Config`, `make_train`
-(pure, jittable `init` / `train_chunk`, over the devices of a `make_mesh`),
-`run_training` (host loop).
+(pure, jittable `init` / `train_chunk`, over the devices of a `make_mesh`).
+checkpoint.py: checkpoints of a run (save, restore with fallback) and the actor-only
+policy tree. The host loop is lehpa_mjx.training.
 """
 
+from lehpa_mjx.td3 import checkpoint
+from lehpa_mjx.td3.checkpoint import CheckpointError
 from lehpa_mjx.td3.learner import (
     PRESETS,
     TD3,
-    CheckpointError,
     LearnerState,
     TD3Config,
     TrainState,
-    export_policy,
-    load_checkpoint,
-    restore_checkpoint,
-    load_policy,
     make_mesh,
     make_networks_for,
     make_train,
-    run_training,
 )
 
 __all__ = [
@@ -30,12 +27,8 @@ __all__ = [
     "LearnerState",
     "TD3Config",
     "TrainState",
-    "export_policy",
-    "load_checkpoint",
-    "restore_checkpoint",
-    "load_policy",
+    "checkpoint",
     "make_mesh",
     "make_networks_for",
     "make_train",
-    "run_training",
 ]

@@ -1,6 +1,6 @@
 """TD3 training, PureJaxRL style: `make_train` builds pure `init` and `train_chunk`
-functions over a vmapped Brax-API environment; `run_training` is the host loop
-(progress bar, CSV log, orbax checkpoints, Ctrl-C and NaN handling).
+functions over a vmapped Brax-API environment (the host loop that drives them is
+lehpa_mjx.training; checkpoints are td3/checkpoint.py).
 
 One iteration = one step of every env: exploration action, env step, store the
 transition with the TRUE next observation, reset the envs that are done (select
@@ -23,22 +23,14 @@ up to the order of floating-point sums. The loss is a mean over the whole batch,
 so XLA all-reduces the gradients (and the normaliser's statistics) across devices.
 """
 
-import csv
 import dataclasses
-import json
 import math
-import pathlib
-import re
-import sys
-import time
 from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import orbax.checkpoint as ocp
-import tqdm
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec
 
@@ -205,7 +197,7 @@ def _as_key(rng):
     return jax.random.wrap_key_data(rng)
 
 
-def _all_finite(tree) -> jax.Array:
+def all_finite(tree) -> jax.Array:
     leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
@@ -222,7 +214,7 @@ def make_mesh(num_devices: int = 1) -> jax.sharding.Mesh:
     return jax.sharding.Mesh(np.asarray(devices[:num_devices]), (DATA_AXIS,))
 
 
-def _state_sharding(abstract: TrainState, mesh: jax.sharding.Mesh) -> TrainState:
+def state_sharding(abstract: TrainState, mesh: jax.sharding.Mesh) -> TrainState:
     """Env states and replay data split over the mesh on their leading axis; all else replicated."""
     replicated = NamedSharding(mesh, PartitionSpec())
     split = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
@@ -404,314 +396,13 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
             "grad_updates": ts.learner.grad_updates,
             "iteration": ts.iteration,
             # Sums are finite iff every term was: catches NaN rewards, losses, parameters.
-            "nonfinite": ~(_all_finite((ts.learner, ts.normalizer)) & _all_finite(acc)),
+            "nonfinite": ~(all_finite((ts.learner, ts.normalizer)) & all_finite(acc)),
         }
         return ts, metrics
 
-    sharding = _state_sharding(jax.eval_shape(init, jax.random.key(0)), mesh)
+    sharding = state_sharding(jax.eval_shape(init, jax.random.key(0)), mesh)
     replicated = NamedSharding(mesh, PartitionSpec())
     return TD3(init=jax.jit(init, out_shardings=sharding),
                train_chunk=jax.jit(train_chunk, static_argnums=1, donate_argnums=0,
                                    in_shardings=(sharding,), out_shardings=(sharding, replicated)),
                init_fn=init, chunk_fn=train_chunk)
-
-
-# --- checkpoints and policy export -----------------------------------------------
-def _checkpoint_manager(directory: pathlib.Path, max_to_keep: int) -> ocp.CheckpointManager:
-    options = ocp.CheckpointManagerOptions(
-        max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False)
-    return ocp.CheckpointManager(directory.absolute(), options=options)
-
-
-def _abstract_state(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None):
-    """Shapes, dtypes and shardings of the TrainState: orbax restores onto them."""
-    return jax.eval_shape(make_train(env, config, mesh).init, jax.random.key(config.seed))
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that orbax cannot restore: corrupt or partial files."""
-
-
-_REQUIRED_FILES = ("default/_METADATA", "default/manifest.ocdbt")  # of checkpoints/<step>/
-_JSON_FILES = ("default/_METADATA", "_CHECKPOINT_METADATA", "default/_sharding",
-               "default/array_metadatas/process_0")
-
-
-def _bad_file(step_dir: pathlib.Path, err: BaseException) -> pathlib.Path:
-    """The file of checkpoints/<step>/ that a failed restore points at: the one tensorstore
-    names, else a missing or unparsable metadata file, else the step folder itself."""
-    named = [pathlib.Path(m) for m in re.findall(r'local file "([^"]+)"', str(err))]
-    named = [f for f in named if f.is_relative_to(step_dir.absolute()) and not f.is_dir()]
-    if named:
-        return named[-1]
-    for name in _REQUIRED_FILES:
-        if not (step_dir / name).is_file():
-            return step_dir / name
-    for name in _JSON_FILES:
-        try:
-            if (step_dir / name).is_file():
-                json.loads((step_dir / name).read_text())
-        except ValueError:
-            return step_dir / name
-    if isinstance(err, (KeyError, TypeError, ValueError)) and "tensorstore" not in str(err):
-        return step_dir / "default" / "_METADATA"  # orbax read a tree it could not map
-    return step_dir
-
-
-def _restore(manager: ocp.CheckpointManager, step: int, abstract) -> TrainState:
-    """manager.restore(step), or CheckpointError naming the step and the file."""
-    try:
-        return manager.restore(step, args=ocp.args.StandardRestore(abstract))
-    except Exception as err:  # noqa: BLE001 (orbax and tensorstore raise many kinds)
-        step_dir = pathlib.Path(manager.directory) / str(step)
-        raise CheckpointError(f"checkpoint {step} is corrupt or partial: "
-                              f"{_bad_file(step_dir, err)}: {_reason(err)}") from err
-
-
-def _reason(err: BaseException) -> str:
-    """One line of a restore error; of tensorstore's long chains, the status and last clause."""
-    text = str(err).split(" [tensorstore_spec")[0].strip()
-    if 'local file "' in text:  # 'DATA_LOSS: Error opening ... of local file "...": <what>'
-        code, tail = text.split(":", 1)[0], text.rsplit('": ', 1)
-        return f"{code}: {tail[1]}" if len(tail) == 2 else code
-    return f"{type(err).__name__}: {(text.splitlines() or [''])[0][:200]}"
-
-
-def restore_checkpoint(manager: ocp.CheckpointManager, abstract, step: Optional[int] = None,
-                       set_aside: bool = False) -> tuple[TrainState, int]:
-    """(state, step) of checkpoint `step`, or of the newest one that restores.
-
-    A checkpoint that does not restore is CheckpointError where `step` names it; else one
-    line on stderr names it and the next older is tried. `set_aside` (a resume, which
-    saves again): the unreadable checkpoints and those newer than `step` are renamed
-    <step>.corrupt or <step>.rolled_back, since orbax saves no step below its latest.
-    """
-    directory = pathlib.Path(manager.directory)
-    steps = sorted(manager.all_steps(), reverse=True)
-    if step is not None and step not in steps:
-        raise FileNotFoundError(f"no checkpoint of step {step} in {directory}; saved steps: "
-                                f"{sorted(steps)}")
-    failed = []
-    for candidate in ([step] if step is not None else steps):
-        try:
-            state = _restore(manager, candidate, abstract)
-        except CheckpointError as err:
-            if step is not None:
-                raise
-            print(f"warning: {err}; trying an older checkpoint", file=sys.stderr, flush=True)
-            failed.append(candidate)
-            continue
-        newer = [s for s in steps if s > candidate and s not in failed]
-        if set_aside:
-            for s in failed + newer:
-                suffix = "corrupt" if s in failed else "rolled_back"
-                target = directory / f"{s}.{suffix}"
-                while target.exists():
-                    target = target.with_name(target.name + "_")
-                (directory / str(s)).rename(target)
-                print(f"moved checkpoint {s} to {target}", file=sys.stderr, flush=True)
-            manager.reload()
-        if failed:
-            print(f"{'resuming from' if set_aside else 'using'} checkpoint {candidate}, the newest "
-                  f"intact one in {directory}", file=sys.stderr, flush=True)
-        return state, candidate
-    if not steps:
-        raise FileNotFoundError(f"no checkpoint in {directory}")
-    raise CheckpointError(f"no intact checkpoint in {directory}: steps {sorted(failed)} are all "
-                          f"corrupt or partial (see the lines above)")
-
-
-def load_checkpoint(run_dir, env, config: TD3Config, step: Optional[int] = None,
-                    mesh: Optional[jax.sharding.Mesh] = None) -> TrainState:
-    """The train state saved at env step `step` (default: the newest that restores) of
-    `run_dir`, sharded over `mesh` as make_train(env, config, mesh) shards it."""
-    with _checkpoint_manager(pathlib.Path(run_dir) / "checkpoints", 1) as manager:
-        return restore_checkpoint(manager, _abstract_state(env, config, mesh), step)[0]
-
-
-def export_policy(path, train_state: TrainState) -> None:
-    """Saves what the deterministic policy needs: actor parameters and normaliser."""
-    tree = {"actor_params": train_state.learner.actor_params,
-            "normalizer": train_state.normalizer}
-    with ocp.Checkpointer(ocp.StandardCheckpointHandler()) as checkpointer:
-        checkpointer.save(pathlib.Path(path).absolute(), args=ocp.args.StandardSave(tree),
-                          force=True)
-
-
-def load_policy(path, config: TD3Config, observation_size: int, action_size: int,
-                mirror: Optional[td3_networks.Mirror] = None):
-    """Returns (policy, params): jitted `policy(params, obs) -> action`, no noise."""
-    networks = make_networks_for(observation_size, action_size, config, mirror)
-    abstract = jax.eval_shape(lambda: {
-        "actor_params": networks.init_actor(jax.random.key(0)),
-        "normalizer": td3_networks.normalizer_init(observation_size)})
-    with ocp.Checkpointer(ocp.StandardCheckpointHandler()) as checkpointer:
-        params = checkpointer.restore(pathlib.Path(path).absolute(),
-                                      args=ocp.args.StandardRestore(abstract))
-
-    @jax.jit
-    def policy(params, obs):
-        return networks.policy(params["actor_params"], params["normalizer"], obs)
-
-    return policy, params
-
-
-# --- host loop ----------------------------------------------------------------------
-LOG_COLUMNS = ("env_steps", "iteration", "grad_updates", "wall_time_s", "steps_per_s",
-               "episodes", "episode_return", "episode_length", "termination_rate",
-               "reward_mean", "critic_loss", "actor_loss", "q_mean")
-
-
-class CsvLog:
-    """CSV log flushed per row. With `keep_until_env_steps` (a resume), the rows of an
-    existing file up to that env step are kept and later ones dropped; else a fresh file."""
-
-    def __init__(self, path: pathlib.Path, columns, keep_until_env_steps: Optional[int] = None):
-        self.path, self.columns = path, list(columns)
-        rows = []
-        if path.exists() and keep_until_env_steps is not None:
-            with path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f)
-                        if int(float(r["env_steps"])) <= keep_until_env_steps]
-        self.file = path.open("w", newline="")
-        self.writer = csv.DictWriter(self.file, self.columns, extrasaction="ignore")
-        self.writer.writeheader()
-        self.writer.writerows(rows)
-        self.file.flush()
-
-    def write(self, row: Mapping[str, Any]) -> None:
-        """One row; a non-finite number (a mean over no finished episode) is left empty."""
-        self.writer.writerow({k: "" if isinstance(v, (float, np.floating)) and not math.isfinite(v) else v
-                              for k, v in row.items()})
-        self.file.flush()
-
-    def close(self) -> None:
-        self.file.close()
-
-
-def _write_config(run_dir: pathlib.Path, config: TD3Config, resume: bool,
-                  config_file: str = "config.json") -> None:
-    path = run_dir / config_file
-    if resume and path.exists():
-        saved = TD3Config.from_dict(json.loads(path.read_text()))
-        if saved != config:
-            raise ValueError(f"resume with a config different from {path}: {saved} vs {config}")
-    path.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-
-
-def run_training(
-    env,
-    config: TD3Config,
-    run_dir,
-    total_env_steps: int,
-    chunk_iterations: int = 100,
-    *,
-    checkpoint_every_chunks: int = 10,
-    max_checkpoints: int = 3,
-    eval_fn: Optional[Callable[[TrainState], Mapping[str, float]]] = None,
-    eval_every_chunks: int = 10,
-    log_fn: Optional[Callable[[dict, TrainState], None]] = None,
-    resume: bool = False,
-    resume_step: Optional[int] = None,
-    progress: bool = True,
-    config_file: str = "config.json",
-    mesh: Optional[jax.sharding.Mesh] = None,
-) -> TrainState:
-    """Trains until `total_env_steps` (rounded up to whole chunks); returns the final state.
-
-    Writes run_dir/config.json (the TD3Config; `config_file` renames it, e.g. when the
-    caller keeps its own config.json there), log.csv (one row per chunk), eval.csv (if eval_fn),
-    checkpoints/<env_steps>/ (orbax, the full TrainState) and policy/ (export_policy).
-    `resume=True` continues exactly from the latest checkpoint (or starts fresh if none);
-    from `resume_step` if given, else from the newest that restores (restore_checkpoint;
-    unreadable and newer checkpoints are set aside, with one line on stderr each).
-    Checkpoints and evals fall every `checkpoint_every_chunks` / `eval_every_chunks`
-    chunks counted from the run's start, resumed or not. Ctrl-C saves a checkpoint and
-    re-raises; a non-finite state stops with FloatingPointError without checkpointing it.
-    `mesh`: the devices (make_train); a run may resume on another number of devices, as
-    the math is fixed by the config.
-    """
-    run_dir = pathlib.Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    manager = _checkpoint_manager(run_dir / "checkpoints", max_checkpoints)
-    if manager.latest_step() is not None and not resume:
-        manager.close()
-        raise ValueError(f"{run_dir} has checkpoints: pass resume=True or use a fresh run_dir")
-    _write_config(run_dir, config, resume, config_file)
-    td3 = make_train(env, config, mesh)
-    if resume_step is not None and not resume:
-        manager.close()
-        raise ValueError("resume_step needs resume=True")
-    if manager.latest_step() is not None or resume_step is not None:
-        try:
-            ts, _ = restore_checkpoint(manager, _abstract_state(env, config, mesh), resume_step,
-                                       set_aside=True)
-        except BaseException:
-            manager.close()
-            raise
-    else:
-        ts = td3.init(jax.random.key(config.seed))
-    env_steps = start_env_steps = int(ts.iteration) * config.num_envs
-
-    def save(ts):
-        if any(x.is_deleted() for x in jax.tree.leaves(ts)):
-            return  # donated to a chunk that did not finish: the last checkpoint stands
-        if not bool(jax.device_get(_all_finite((ts.learner, ts.normalizer)))):
-            return
-        step = int(ts.iteration) * config.num_envs
-        if step not in manager.all_steps():
-            manager.save(step, args=ocp.args.StandardSave(ts))
-
-    log = CsvLog(run_dir / "log.csv", LOG_COLUMNS, keep_until_env_steps=start_env_steps)
-    eval_log = None
-    bar = tqdm.tqdm(total=total_env_steps, initial=env_steps, unit="step", dynamic_ncols=True,
-                    disable=not progress)
-    # Chunks counted from the run's start, so that a resumed run keeps the checkpoint and
-    # eval cadence of an uninterrupted one (a Ctrl-C checkpoint may fall between).
-    chunk = int(ts.iteration) // chunk_iterations
-    if start_env_steps:
-        bar.write(f"resumed at env step {start_env_steps}: log.csv kept up to that step, "
-                  f"later rows (if any) dropped")
-    try:
-        while env_steps < total_env_steps:
-            start = time.perf_counter()
-            ts, metrics = td3.train_chunk(ts, chunk_iterations)
-            metrics = {k: v.item() for k, v in jax.device_get(metrics).items()}
-            wall_time_s = time.perf_counter() - start
-            if metrics.pop("nonfinite"):
-                raise FloatingPointError(
-                    f"non-finite parameters or metrics in the chunk ending at env step "
-                    f"{int(metrics['iteration']) * config.num_envs}: {metrics}; last good "
-                    f"checkpoint: {manager.latest_step()} in {run_dir / 'checkpoints'}")
-            chunk += 1
-            env_steps = int(metrics["iteration"]) * config.num_envs
-            row = {"env_steps": env_steps, "wall_time_s": wall_time_s,
-                   "steps_per_s": chunk_iterations * config.num_envs / wall_time_s, **metrics}
-            log.write(row)
-            bar.set_postfix(ret=f"{row['episode_return']:.3g}", len=f"{row['episode_length']:.3g}",
-                            term=f"{row['termination_rate']:.2f}",
-                            closs=f"{row['critic_loss']:.3g}", sps=f"{row['steps_per_s']:.0f}",
-                            refresh=False)
-            bar.update(chunk_iterations * config.num_envs)
-            if log_fn is not None:
-                log_fn(row, ts)
-            if eval_fn is not None and chunk % eval_every_chunks == 0:
-                result = {"env_steps": env_steps, **eval_fn(ts)}
-                if eval_log is None:
-                    eval_log = CsvLog(run_dir / "eval.csv", result, start_env_steps)
-                eval_log.write(result)
-            if chunk % checkpoint_every_chunks == 0:
-                save(ts)
-        save(ts)
-        export_policy(run_dir / "policy", ts)
-    except KeyboardInterrupt:
-        save(ts)
-        bar.write(f"interrupted: checkpoint {manager.latest_step()} in {run_dir / 'checkpoints'}")
-        raise
-    finally:
-        bar.close()
-        log.close()
-        if eval_log is not None:
-            eval_log.close()
-        manager.close()
-    return ts

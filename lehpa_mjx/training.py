@@ -1,0 +1,469 @@
+"""The one training loop, behind `make train` (lehpa_mjx.train) and lehpa_mjx.experiment.
+
+PureJaxRL's shape: the TD3 state of every seed is vmapped into one jitted chunk
+program (one seed is the N = 1 case), and the host only calls it, logs, evaluates
+and checkpoints between chunks:
+  * `TrainConfig` (sections env, td3, run, description) and `load_config`;
+  * `train(env, td3_config, run_config, out_dir, evaluation=...)`: the host loop for
+    any Brax-API env; stops at `run.total_env_steps` per seed or after
+    `run.time_budget_s` of wall clock, whichever comes first; checkpoints every
+    `run.checkpoint_every_chunks` chunks (td3.checkpoint) and resumes exactly from one;
+  * `run(config, out_dir)`: `train` on the E2EDRL env with the paper's evaluation
+    (lehpa_mjx.eval.selection: the walking-speed sweep every few chunks or seconds,
+    each seed's best snapshot kept and exported), then the report and summary.json.
+
+Writes into out_dir: config.json, command.txt, log.csv (per chunk and seed: wall clock,
+env steps, training metrics; a mean over no finished episode is left empty) and its
+TensorBoard events, curve.csv and curve.png (every evaluation), checkpoints/<env
+steps>/, seed<k>/ (each seed's selected policy, exported), policy.bin/json/jax (the
+best seed's), report.json, table.md and figures (its evaluation), summary.json.
+Ctrl-C during training saves a checkpoint (where they are on), evaluates and exports
+what there is; during the first compile it stops at once with nothing to save.
+"""
+
+import csv
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+import time
+from typing import Any, Mapping, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tqdm
+from jax.sharding import NamedSharding, PartitionSpec
+
+from lehpa_mjx import cli, config_util, env as env_lib, tensorboard_log
+from lehpa_mjx import td3 as td3_lib
+from lehpa_mjx.sim import constants
+from lehpa_mjx.td3 import checkpoint as checkpoint_lib
+
+SECTIONS = ("env", "td3", "run", "description")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """The host loop: how long, how often to evaluate and checkpoint, how many seeds."""
+
+    total_env_steps: int = 200_000  # per seed, rounded up to whole chunks; 0 = no limit
+    time_budget_s: float = 0.0  # > 0: stop after this much wall clock, compile included
+    seeds: int = 1  # vmapped in one program; seed k starts from key td3.seed + k
+    chunk_iterations: int = 50  # iterations (one step of every env) per jitted chunk
+    checkpoint_every_chunks: int = 10  # 0 = no checkpoints
+    max_checkpoints: int = 3
+    eval_every_chunks: int = 0  # the paper's sweep every this many chunks (0 = by time only)
+    eval_every_s: float = 0.0  # ... or once this much wall clock passed since the last one
+    eval_cycles: int = constants.EVAL_CYCLES  # measured gait cycles per speed in the sweep
+    devices: int = 1  # the first `devices` devices of the backend share envs and replay data
+
+    def __post_init__(self):
+        nonneg_int = (int, lambda v: v >= 0, "an int >= 0")
+        pos_int = (int, lambda v: v >= 1, "an int >= 1")
+        nonneg = (float, lambda v: 0 <= v < math.inf, "a finite float >= 0")
+        config_util.check_fields(self, {
+            "total_env_steps": nonneg_int, "time_budget_s": nonneg, "seeds": pos_int,
+            "chunk_iterations": pos_int, "checkpoint_every_chunks": nonneg_int,
+            "max_checkpoints": pos_int, "eval_every_chunks": nonneg_int, "eval_every_s": nonneg,
+            "eval_cycles": pos_int, "devices": pos_int})
+        if not self.total_env_steps and not self.time_budget_s:
+            raise ValueError("RunConfig: set total_env_steps or time_budget_s (both 0 never stops)")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "RunConfig":
+        return config_util.strict_from_dict(cls, values)
+
+
+# Run sections saved before this loop existed (a resume reads the run's config.json):
+# the mean-|HEI| rollout's settings are gone, the sweep's cycles renamed.
+_DROPPED_RUN_KEYS = ("eval_envs", "eval_seed")
+_RENAMED_RUN_KEYS = {"eval_sweep_cycles": "eval_cycles"}
+
+
+def recorded_run_dict(values: Mapping[str, Any]) -> dict:
+    """A recorded run section in today's keys."""
+    out = {_RENAMED_RUN_KEYS.get(k, k): v for k, v in values.items() if k not in _DROPPED_RUN_KEYS}
+    if out.get("eval_cycles") == 0:  # "no sweep" then; every evaluation is a sweep now
+        del out["eval_cycles"]
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    env: env_lib.EnvConfig = env_lib.EnvConfig()
+    td3: td3_lib.TD3Config = td3_lib.TD3Config()
+    run: RunConfig = RunConfig()
+    description: str = ""
+
+    def __post_init__(self):
+        scale = 1.0 if self.env.normalized_actions else constants.ACTION_SCALE_RAD
+        if not math.isclose(self.td3.action_scale, scale, rel_tol=1e-6):
+            raise ValueError(
+                f"td3.action_scale ({self.td3.action_scale}) must be {scale} for "
+                f"env.normalized_actions={self.env.normalized_actions}")
+        if self.env.scale_observations and self.td3.normalize_observations:
+            raise ValueError("env.scale_observations and td3.normalize_observations are both on: "
+                             "keep one normaliser (the learner's running one is the default)")
+        if not self.env.time_limit:
+            raise ValueError("env.time_limit must be true for TD3 (the env owns the time limit)")
+        if self.td3.data_shards % self.run.devices:
+            raise ValueError(
+                f"td3.data_shards ({self.td3.data_shards}) must be a multiple of run.devices "
+                f"({self.run.devices}): envs and replay data are split over the devices")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "TrainConfig":
+        if not isinstance(values, Mapping):
+            raise ValueError(f"a config must be a JSON object, got {type(values).__name__}")
+        unknown = sorted(set(values) - set(SECTIONS))
+        if unknown:
+            raise ValueError(f"unknown config section(s) {unknown}; valid: {list(SECTIONS)}")
+        description = values.get("description", "")
+        if not isinstance(description, str):
+            raise ValueError(f"config description must be a string, got {description!r}")
+        return cls(env=env_lib.EnvConfig.from_dict(values.get("env", {})),
+                   td3=td3_lib.TD3Config.from_dict(values.get("td3", {})),
+                   run=RunConfig.from_dict(values.get("run", {})), description=description)
+
+    @classmethod
+    def from_recorded(cls, values: Mapping[str, Any]) -> "TrainConfig":
+        """A config saved with a run (config.json), whatever version of the code wrote it."""
+        values = dict(values)
+        values["env"] = env_lib.recorded_env_dict(values.get("env", {}))
+        values["run"] = recorded_run_dict(values.get("run", {}))
+        return cls.from_dict(values)
+
+    def to_dict(self) -> dict:
+        return {"description": self.description, "env": self.env.to_dict(),
+                "td3": self.td3.to_dict(), "run": dataclasses.asdict(self.run)}
+
+    def with_run(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(self, run=dataclasses.replace(self.run, **changes))
+
+
+def on_gpu() -> bool:
+    return jax.default_backend() in ("gpu", "cuda", "rocm")
+
+
+def default_config_name() -> str:
+    """best (experiments/results/best) on a GPU backend, cpu otherwise."""
+    return "best" if on_gpu() else "cpu"
+
+
+def load_config(name_or_json: str) -> tuple[str, TrainConfig]:
+    """(name, config) from a name in experiments/configs, a JSON file path, or inline JSON."""
+    text = name_or_json.strip()
+    if text.startswith("{"):
+        name, source = "custom", text
+    else:
+        path = pathlib.Path(text)
+        if not path.suffix:
+            path = constants.CONFIGS_DIR / f"{text}.json"
+        if not path.is_file():
+            known = sorted(p.stem for p in constants.CONFIGS_DIR.glob("*.json"))
+            raise FileNotFoundError(f"config {name_or_json!r}: no file {path}; known names: {known}")
+        name, source = path.stem, path.read_text()
+    try:
+        values = json.loads(source)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"config {name_or_json!r} is not valid JSON: {err}") from err
+    return name, TrainConfig.from_dict(values)
+
+
+# --- the compiled programs ------------------------------------------------------------
+class Programs(NamedTuple):
+    """The seed-vmapped TD3 programs of one run, compiling in the background."""
+
+    init: Any  # keys (seeds,) -> TrainState with a leading seed axis
+    chunk: Any  # (state, iterations) -> (state, metrics (seeds,)); donates state
+    abstract_state: Any  # shapes and shardings of the seeded state (what orbax restores onto)
+    keys: jax.Array  # (seeds,) one key per seed
+
+    def compile_chunk(self, iterations: int):
+        """A future of the chunk compiled for `iterations` (in the background)."""
+        return cli.in_background(lambda: self.chunk.lower(self.abstract_state, iterations).compile())
+
+
+def _seeded(sharding: NamedSharding) -> NamedSharding:
+    """The same sharding with an unsharded leading seed axis."""
+    return NamedSharding(sharding.mesh, PartitionSpec(None, *sharding.spec))
+
+
+def make_programs(env, config: td3_lib.TD3Config, run: RunConfig) -> Programs:
+    """jit(vmap(init)) and jit(vmap(chunk)) over the seeds, envs and replay data split over
+    `run.devices` devices (td3.make_train)."""
+    mesh = td3_lib.make_mesh(run.devices)
+    learner = td3_lib.make_train(env, config, mesh)
+    keys = jax.vmap(jax.random.key)(config.seed + jnp.arange(run.seeds))
+    one = td3_lib.learner.state_sharding(jax.eval_shape(learner.init_fn, jax.random.key(0)), mesh)
+    sharding = jax.tree.map(_seeded, one)
+    replicated = NamedSharding(mesh, PartitionSpec())
+    init = jax.jit(jax.vmap(learner.init_fn), out_shardings=sharding)
+    chunk = jax.jit(jax.vmap(learner.chunk_fn, in_axes=(0, None)), static_argnums=1, donate_argnums=0,
+                    in_shardings=(sharding,), out_shardings=(sharding, replicated))
+    abstract = jax.eval_shape(init, keys)
+    abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, sharding)
+    return Programs(init=init, chunk=chunk, abstract_state=abstract, keys=keys)
+
+
+# --- the host loop ----------------------------------------------------------------------
+LOG_COLUMNS = ("seed", "wall_clock_s", "env_steps", "iteration", "grad_updates", "steps_per_s",
+               "episodes", "episode_return", "episode_length", "termination_rate", "reward_mean",
+               "critic_loss", "actor_loss", "q_mean")
+
+
+class CsvLog:
+    """CSV log flushed per row. With `keep_until_env_steps` (a resume), the rows of an
+    existing file up to that env step are kept and later ones dropped; else a fresh file."""
+
+    def __init__(self, path: pathlib.Path, columns, keep_until_env_steps: Optional[int] = None):
+        self.path, self.columns = path, list(columns)
+        rows = []
+        if path.exists() and keep_until_env_steps is not None:
+            with path.open(newline="") as f:
+                rows = [r for r in csv.DictReader(f)
+                        if int(float(r["env_steps"])) <= keep_until_env_steps]
+        self.file = path.open("w", newline="")
+        self.writer = csv.DictWriter(self.file, self.columns, extrasaction="ignore")
+        self.writer.writeheader()
+        self.writer.writerows(rows)
+        self.file.flush()
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        """One row; a non-finite number (a mean over no finished episode) is left empty."""
+        self.writer.writerow({k: "" if isinstance(v, (float, np.floating)) and not math.isfinite(v) else v
+                              for k, v in row.items()})
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+class Outcome(NamedTuple):
+    state: Any  # the final TrainState (seeded), None where a chunk that Ctrl-C stopped held it
+    stopped_by: str  # "budget" (env steps or time), "interrupted (Ctrl-C)" or the non-finite chunk
+    wall_clock_s: float  # of the whole run, earlier sessions of a resumed one included
+    env_steps: int  # per seed
+    final_evaluations: Optional[list]  # the evaluation of `state`, if the run has an evaluation
+
+
+class Clock:
+    """Wall clock of a run: this session's plus what a resumed run had spent before."""
+
+    def __init__(self, before_s: float = 0.0):
+        self.start, self.before_s = time.perf_counter(), before_s
+
+    def __call__(self) -> float:
+        return self.before_s + time.perf_counter() - self.start
+
+
+def _start(programs: Programs, checkpoints, evaluation, resume: bool, resume_step: Optional[int]):
+    """(state, host dict) of a fresh run, or of the checkpoint a resume continues from."""
+    if resume and checkpoints is not None and (checkpoints.latest_step() is not None
+                                               or resume_step is not None):
+        abstract_selected = evaluation.abstract_selected(programs.abstract_state) if evaluation else None
+        restored = checkpoint_lib.restore(checkpoints, programs.abstract_state, abstract_selected,
+                                          resume_step, set_aside=True)
+        if evaluation is not None:
+            evaluation.restore(restored.host.get("evaluation", {}), restored.selected)
+        tqdm.tqdm.write(f"resumed at env step {restored.step}: log rows up to that step kept, "
+                        f"later ones (if any) dropped")
+        return restored.state, restored.host
+    if resume_step is not None:
+        raise FileNotFoundError("resume_step given, but the run has no checkpoints")
+    if resume and evaluation is not None:  # nothing to resume: a fresh start after all
+        evaluation.restore({}, None)
+    return cli.in_background(programs.init, programs.keys).result(), {}
+
+
+def _checkpoint(checkpoints, state, clock: Clock, evaluation, chunks: int, num_envs: int) -> None:
+    """A checkpoint of a finite, live state (not one donated to a chunk that Ctrl-C stopped)."""
+    if checkpoints is None or state is None or any(x.is_deleted() for x in jax.tree.leaves(state)):
+        return
+    if not bool(jax.device_get(td3_lib.learner.all_finite((state.learner, state.normalizer)))):
+        return
+    host = {"wall_clock_s": clock(), "chunks": chunks,
+            "evaluation": evaluation.host_state() if evaluation else {}}
+    selected = evaluation.selected_tree(state) if evaluation else None
+    checkpoint_lib.save(checkpoints, int(np.asarray(state.iteration)[0]) * num_envs, state, host, selected)
+
+
+def _log_chunk(log, scalars, bar, metrics, seconds: float, now: float, envs: int, iterations: int):
+    """One log.csv row per seed, its TensorBoard scalars and the bar's postfix."""
+    seeds = len(metrics["iteration"])
+    env_steps = int(metrics["iteration"][0]) * envs
+    rate = iterations * envs * seeds / seconds
+    for k in range(seeds):
+        row = {"seed": k, "wall_clock_s": round(now, 2), "env_steps": env_steps, "steps_per_s": rate,
+               **{c: float(metrics[c][k]) for c in LOG_COLUMNS[3:] if c in metrics}}
+        row["iteration"] = int(metrics["iteration"][k])
+        log.write(row)
+        scalars.write("train", row, env_steps, seed=k)
+    bar.set_postfix(ret=f"{_mean_finite(metrics['episode_return']):.3g}",
+                    term=f"{_mean_finite(metrics['termination_rate']):.2f}", sps=f"{rate:.0f}",
+                    refresh=False)
+    return env_steps
+
+
+def _mean_finite(values) -> float:
+    """Mean over the seeds that finished episodes in the chunk (nan if none did)."""
+    v = np.asarray(values, np.float64)
+    return float(v[np.isfinite(v)].mean()) if np.isfinite(v).any() else math.nan
+
+
+def _progress_bar(run: RunConfig, clock: Clock, env_steps: int, enabled: bool) -> tqdm.tqdm:
+    """Over seconds where a time budget stops the run, else over env steps per seed."""
+    if run.time_budget_s:
+        return tqdm.tqdm(total=int(run.time_budget_s), initial=int(clock()), unit="s",
+                         disable=not enabled, dynamic_ncols=True)
+    return tqdm.tqdm(total=run.total_env_steps, initial=env_steps, unit="step", disable=not enabled,
+                     dynamic_ncols=True)
+
+
+def _done(run: RunConfig, clock: Clock, env_steps: int) -> bool:
+    return bool((run.total_env_steps and env_steps >= run.total_env_steps)
+                or (run.time_budget_s and clock() >= run.time_budget_s))
+
+
+def train(env, config: td3_lib.TD3Config, run: RunConfig, out_dir, *, evaluation=None,
+          resume: bool = False, resume_step: Optional[int] = None, progress: bool = True,
+          on_chunk=None) -> Outcome:
+    """The host loop (module docstring) for any Brax-API env. `evaluation`: the periodic
+    evaluation (lehpa_mjx.eval.selection.PaperEvaluation) or None; `on_chunk(env_steps)`
+    after each chunk's log row (tests use it to interrupt)."""
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    checkpoints = (checkpoint_lib.manager(out_dir / "checkpoints", run.max_checkpoints)
+                   if run.checkpoint_every_chunks else None)
+    try:
+        if not resume and checkpoints is not None and checkpoints.latest_step() is not None:
+            raise ValueError(f"{out_dir} has checkpoints: resume it or use a fresh directory")
+        clock = Clock()  # from the start: compiles, the baseline and a resume's restore count
+        programs = make_programs(env, config, run)
+        compiled_chunk = programs.compile_chunk(run.chunk_iterations)
+        if evaluation is not None:
+            evaluation.compile(programs.abstract_state, resume)
+        print("compiling the training step" + (", the evaluation sweep and the passive/oracle sweep"
+                                               if evaluation else "") + "...", flush=True)
+        state, host = _start(programs, checkpoints, evaluation, resume, resume_step)
+        clock.before_s = host.get("wall_clock_s", 0.0)
+        return _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation,
+                     progress, on_chunk)
+    finally:
+        if checkpoints is not None:
+            checkpoints.close()
+
+
+@dataclasses.dataclass
+class _Session:
+    """What the host loop carries from chunk to chunk."""
+
+    state: Any  # the seeded TrainState (deleted while a chunk holds it: donated)
+    chunks: int  # chunks of the whole run, resumed or not (the checkpoint cadence)
+    env_steps: int  # per seed
+    trained: bool  # a chunk has run (or the run resumed): Ctrl-C now saves and evaluates
+
+
+def _live(state) -> bool:
+    return state is not None and not any(x.is_deleted() for x in jax.tree.leaves(state))
+
+
+def _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress,
+          on_chunk):
+    """The chunks, then the final evaluation and checkpoint; returns the Outcome."""
+    iteration = int(np.asarray(state.iteration)[0])
+    session = _Session(state, host.get("chunks", iteration // run.chunk_iterations),
+                       iteration * config.num_envs, trained=bool(host))
+    kept = session.env_steps if host else None  # a resume keeps the log up to its checkpoint
+    # One TensorBoard writer for the log and the curve: two in one folder may pick the same
+    # event file name (its time in seconds) and overwrite each other.
+    log, scalars = CsvLog(out_dir / "log.csv", LOG_COLUMNS, kept), tensorboard_log.ScalarLog(out_dir)
+    if evaluation is not None:
+        evaluation.open_log(out_dir, clock, kept, scalars)
+    bar = _progress_bar(run, clock, session.env_steps, progress)
+    save = lambda: _checkpoint(checkpoints, session.state, clock, evaluation, session.chunks, config.num_envs)
+    try:
+        stopped_by = _chunks(session, compiled_chunk, config, run, clock, (log, scalars, bar), save,
+                             evaluation, checkpoints, on_chunk)
+    except KeyboardInterrupt:
+        if not session.trained:  # still compiling the first chunk: nothing trained
+            raise
+        stopped_by = "interrupted (Ctrl-C)"
+        save()  # before the evaluation, which a second Ctrl-C may stop
+        where = f"; checkpoint {checkpoints.latest_step()}" if checkpoints is not None else ""
+        tqdm.tqdm.write(f"interrupted{where}: evaluating and writing what there is")
+    finally:
+        bar.close()
+        log.close()
+    final = session.state if _live(session.state) and not stopped_by.startswith("non-finite") else None
+    final_evaluations = None
+    if final is not None and evaluation is not None:
+        try:
+            final_evaluations = evaluation.evaluate(final, session.env_steps)
+        except KeyboardInterrupt:
+            stopped_by = "interrupted (Ctrl-C)"
+    scalars.close()
+    if stopped_by == "budget":
+        save()  # after the final evaluation, so that its selection is in the checkpoint
+    return Outcome(final, stopped_by, clock(), session.env_steps, final_evaluations)
+
+
+def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation, checkpoints,
+            on_chunk) -> str:
+    """Runs chunks until the budget is spent; returns why it stopped."""
+    log, scalars, bar = logs
+    while not _done(run, clock, session.env_steps):
+        t0 = time.perf_counter()
+        session.state, metrics = compiled_chunk.result()(session.state)
+        metrics = jax.device_get(metrics)
+        session.trained = True
+        if np.any(metrics["nonfinite"]):
+            last = checkpoints.latest_step() if checkpoints is not None else None
+            stopped_by = (f"non-finite parameters or metrics in seed(s) "
+                          f"{np.flatnonzero(metrics['nonfinite']).tolist()} in the chunk ending at env "
+                          f"step {int(metrics['iteration'][0]) * config.num_envs} (last good checkpoint: {last})")
+            tqdm.tqdm.write(f"error: {stopped_by}")
+            return stopped_by
+        session.chunks += 1
+        session.env_steps = _log_chunk(log, scalars, bar, metrics, time.perf_counter() - t0, clock(),
+                                       config.num_envs, run.chunk_iterations)
+        bar.update((int(clock()) if run.time_budget_s else session.env_steps) - bar.n)
+        if on_chunk is not None:
+            on_chunk(session.env_steps)
+        if evaluation is not None and evaluation.due(session.chunks, clock(), run):
+            evaluation.evaluate(session.state, session.env_steps)
+        if run.checkpoint_every_chunks and session.chunks % run.checkpoint_every_chunks == 0:
+            save()
+    return "budget"
+
+
+# --- the E2EDRL run with the paper's evaluation -------------------------------------------
+def run(config: TrainConfig, out_dir, *, name: str = "custom", resume: bool = False,
+        resume_step: Optional[int] = None, progress: bool = True,
+        command: Optional[str] = None) -> dict:
+    """Trains `config` on the E2EDRL env and writes out_dir (module docstring); returns
+    summary.json's dict."""
+    from lehpa_mjx.eval import selection  # the sweep's stack: only where a run evaluates
+
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_config(out_dir / "config.json", config, resume)
+    if not resume or not (out_dir / "command.txt").exists():
+        (out_dir / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
+    env = env_lib.ExoEnv(config.env)
+    evaluation = selection.PaperEvaluation(env, config, name)
+    outcome = train(env, config.td3, config.run, out_dir, evaluation=evaluation, resume=resume,
+                    resume_step=resume_step, progress=progress)
+    return evaluation.finish(out_dir, outcome)
+
+
+def _write_config(path: pathlib.Path, config: TrainConfig, resume: bool) -> None:
+    """config.json; a resume must continue with the config it was saved with (but its length)."""
+    if resume and path.exists():
+        saved = TrainConfig.from_recorded(json.loads(path.read_text()))
+        length = dict(total_env_steps=config.run.total_env_steps, time_budget_s=config.run.time_budget_s)
+        if saved.with_run(**length) != config:
+            raise ValueError(f"resume with a config different from {path}")
+    path.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
