@@ -90,26 +90,14 @@ RATE_SCALE_RAD_PER_S = 5.0
 class EnvConfig:
     """Choices of the control problem; defaults in code, validated on construction.
 
-    PD defaults (P, D, limit, filter), chosen on this model: the exo joints'
-    effective inertias (1 / diag(M^-1) of the floating exo) are about 0.05 kg m^2
-    (knee) to 0.3 kg m^2 (hip), so with P = 400 N m/rad and D = 2 N m s/rad the
-    explicit 2 kHz terms stay tiny, D dt / I <= 0.02 and P dt^2 / I <= 0.004
-    (stability needs < 2 and < 4). P sets the largest torque a target can ask for,
-    P pi/10 = 126 N m (the target is increment + current angle), so a low P
-    cannot carry the loaded stance leg; D acts on the absolute joint rate
-    (Eq. (2)) and so brakes the wearer's motion: keep it small. 100 N m is below
-    the model's 150 N m actuator limits, about a loaded exo's peak hip/knee
-    torque in walking.
-    The ramp replaced a held target with an 8 Hz first-order filter: a held
-    target jumps every 40 ms, and the filter passed part of that 25 Hz step train
-    to the PD torque and the HEI. On the oracle sweep (2 cycles per speed, CPU)
-    the ramp gave lambda* 0.500 and a 20 ms HEI residual of 0.8-3.7 N; the held
-    target with the 8 Hz filter 0.517 and 2.7-5.4 N; with a 4 Hz filter 0.69 and
-    1.4-3.2 N; two 8 Hz stages 0.68 and 0.8-3.1 N; the ramp with a 16 or 30 Hz
-    filter 0.53-0.59 and 0.4-3.6 N (each at its best oracle lookahead, 0.04-0.06 s).
-    P and D were chosen with the held target: on 8 random 5 s episodes the oracle
-    gave mean |HEI| 22-23 vs 33.5 passive for P in [300, 500], D = 2; P = 200
-    (38-40, too weak), P >= 1000 (30-70, stiff transients) and D = 5 (27) were worse.
+    PD defaults, chosen on this model (README, modelling choices): the exo joints'
+    effective inertias are about 0.05 kg m^2 (knee) to 0.3 kg m^2 (hip), so with
+    P = 400 N m/rad and D = 2 N m s/rad the explicit 2 kHz terms stay tiny (D dt / I
+    <= 0.02, P dt^2 / I <= 0.004; stability needs < 2 and < 4). P sets the largest
+    torque a target can ask for, P pi/10 = 126 N m, so a low P cannot carry the loaded
+    stance leg; D brakes the wearer's own motion (Eq. (2) damps the absolute rate), so
+    it stays small. The ramp of the target (`target_interpolation`) keeps the 25 Hz
+    step train of a held target out of the torque and the HEI.
     """
 
     control: str = "pd"  # "pd" (Eq. (2)) or "passive" (zero torque, SPEC §5)

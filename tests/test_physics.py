@@ -247,8 +247,9 @@ def test_passive_mode_walks(model):
     for s in summary["per_speed"]:
         assert not s["terminated"], s
         assert s["stances_counted"] >= 2
-        # Measured on the full 10-cycle run: 1.0-1.5 cm (experiments/results/passive).
-        assert s["max_stance_slide_m"] < 0.02, s
+        # The full 10-cycle run: 1.1-1.2 mm (experiments/results/passive/passive.json); the
+        # flat sole before the calibrated one slid 1.0-1.5 cm.
+        assert s["max_stance_slide_m"] < 0.005, s
         assert 0.5 < s["max"]["F_S"] < 1000
     # The pair walked forward by about a stride per cycle.
     assert np.all(infos.contact_x[:, -1].mean(-1) > 1.5)
