@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test lint lock train tensorboard venv clean
+.PHONY: test test-all lint lock train tensorboard venv clean
 
 # constraints.txt pins every package to the versions the suite last passed with
 # (`make lock` refreshes it from the newest releases that pyproject.toml allows).
@@ -21,6 +21,11 @@ venv: $(STAMP)
 # two files compiling at once use both cores of a 2-core CI machine.
 test: lint
 	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q -n 2 --dist loadfile
+
+# The tests marked slow too (pyproject's addopts keeps them out of `make test`: a fast
+# test covers the same behaviour).
+test-all: lint
+	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q -n 2 --dist loadfile -m ""
 
 # ruff and mypy, configured in pyproject.toml (also pre-commit hooks: .pre-commit-config.yaml).
 lint: $(STAMP)

@@ -6,7 +6,7 @@
 
 --config: a name in experiments/configs/ (best, cpu, paper, ...), a path to a JSON
 file, or inline JSON; default: best.json on a GPU, cpu.json otherwise. A config has
-sections `env` (EnvConfig), `td3` (TD3Config, optionally "preset"), `run`
+sections `env` (EnvConfig), `td3` (TD3Config; its defaults are the paper's learner), `run`
 (training.RunConfig: length, seeds, evaluation and checkpoint cadence, devices) and an
 optional `description`; unknown keys are a ValueError before anything compiles.
 --resume continues a run exactly from its newest checkpoint that restores (a corrupt

@@ -57,7 +57,8 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
     its evaluations and the first time to the paper's target come back from the checkpoint."""
     config = training.TrainConfig.from_dict({
         "env": {"delta": "paper", "reward_hei": "rms"},
-        "td3": {"preset": "smoke", "num_envs": 4, "warmup_steps": 8},
+        "td3": {"num_envs": 4, "batch_size": 32, "buffer_capacity": 4096, "warmup_steps": 8,
+                "actor_hidden": [32, 32], "critic_hidden": [32, 32]},
         "run": {"chunk_iterations": 4, "seeds": 2, "total_env_steps": 16, "eval_every_chunks": 1,
                 "eval_cycles": 1, "checkpoint_every_chunks": 1}})
     first = training.run(config, tmp_path, name="smoke", progress=False)

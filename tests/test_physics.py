@@ -200,6 +200,9 @@ def test_ground_never_pulls_and_friction_within_cone(model, rollout):
     assert slipping.any()
 
 
+# test_randomize's batch of wearers against each wearer alone covers vmapped == single runs
+# in the default run; this one adds other phases and periods (`make test-all`).
+@pytest.mark.slow
 def test_batch_equals_single_runs(model):
     phases = jnp.array([0.0, 0.37, 0.81])
     periods = jnp.array([0.7, 1.0, 1.39])

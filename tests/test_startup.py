@@ -111,7 +111,8 @@ def test_ctrl_c_while_compiling_exits_at_once(tmp_path):
     import signal
     import time
 
-    config = '{"td3": {"preset": "smoke", "num_envs": 4, "warmup_steps": 8}, "run": {"chunk_iterations": 4}}'
+    config = ('{"td3": {"num_envs": 4, "batch_size": 32, "buffer_capacity": 4096, "warmup_steps": 8, '
+              '"actor_hidden": [32, 32], "critic_hidden": [32, 32]}, "run": {"chunk_iterations": 4}}')
     proc = subprocess.Popen(
         [sys.executable, "-m", "lehpa_mjx.experiment", "--config", config, "--seeds", "1",
          "--time-budget-s", "60", "--out", str(tmp_path / "run")],

@@ -295,11 +295,11 @@ def test_config_validation():
         learner.TD3Config.from_dict({"actor_hidden": [64, 0]})
     with pytest.raises(ValueError, match=r"TD3Config\.num_envs.*buffer_capacity"):
         learner.TD3Config(num_envs=64, buffer_capacity=32)
-    with pytest.raises(ValueError, match="preset 'nope'"):
-        learner.TD3Config.from_dict({"preset": "nope"})
-    config = learner.TD3Config.from_dict({"preset": "smoke", "tau": 1, "critic_hidden": [4, 4]})
+    with pytest.raises(ValueError, match=r"unknown TD3Config key.*'preset'"):
+        learner.TD3Config.from_dict({"preset": "paper"})  # named variants are JSON configs now
+    config = learner.TD3Config.from_dict({"num_envs": 8, "tau": 1, "critic_hidden": [4, 4]})
     assert config.tau == 1.0 and isinstance(config.tau, float)
-    assert config.critic_hidden == (4, 4) and config.num_envs == learner.PRESETS["smoke"].num_envs
+    assert config.critic_hidden == (4, 4) and config.num_envs == 8
     assert learner.TD3Config.from_dict(json.loads(json.dumps(config.to_dict()))) == config
-    assert learner.PRESETS["paper"].actor_hidden == (512, 512)
-    assert learner.PRESETS["paper"].critic_hidden == (512, 512)
+    # The defaults are the paper's networks (SPEC section 6).
+    assert learner.TD3Config().actor_hidden == learner.TD3Config().critic_hidden == (512, 512)

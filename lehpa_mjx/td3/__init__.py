@@ -10,7 +10,6 @@ policy tree. The host loop is lehpa_mjx.training.
 from lehpa_mjx.td3 import checkpoint
 from lehpa_mjx.td3.checkpoint import CheckpointError
 from lehpa_mjx.td3.learner import (
-    PRESETS,
     TD3,
     LearnerState,
     TD3Config,
@@ -21,7 +20,6 @@ from lehpa_mjx.td3.learner import (
 )
 
 __all__ = [
-    "PRESETS",
     "TD3",
     "CheckpointError",
     "LearnerState",

@@ -83,20 +83,9 @@ class TD3Config:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "TD3Config":
-        """A config from a mapping; an optional "preset" key names the base in PRESETS."""
-        if not isinstance(values, Mapping):
-            raise ValueError(f"TD3Config.from_dict needs a mapping, got {type(values).__name__}")
-        values = dict(values)
-        preset = values.pop("preset", None)
-        if preset is not None and preset not in PRESETS:
-            raise ValueError(f"TD3Config preset {preset!r} unknown; presets: {sorted(PRESETS)}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown TD3Config key(s) {unknown}; valid keys: {sorted(known)} and 'preset'")
-        base = PRESETS[preset] if preset is not None else cls()
-        return dataclasses.replace(base, **values)
+        """The defaults are the paper's learner (SPEC section 6); named variants are the JSON
+        configs of experiments/configs."""
+        return config_util.strict_from_dict(cls, values)
 
     def to_dict(self) -> dict:
         """JSON-ready dict (tuples as lists); `from_dict(to_dict())` round-trips."""
@@ -129,14 +118,6 @@ _RULES = {  # field: (type, check, what a valid value is)
     "mirror_actor": (bool, lambda v: True, "a bool"),
     "data_shards": (int, _positive, "an int >= 1"),
     "seed": (int, lambda v: v >= 0, "an int >= 0"),
-}
-
-PRESETS = {
-    # SPEC section 6: 25 -> 512 -> 512 -> 4 actor, 512/512 critics.
-    "paper": TD3Config(actor_hidden=(512, 512), critic_hidden=(512, 512)),
-    # A few seconds on a CPU: plumbing checks, not learning.
-    "smoke": TD3Config(num_envs=8, batch_size=32, buffer_capacity=4096, warmup_steps=64,
-                       actor_hidden=(32, 32), critic_hidden=(32, 32)),
 }
 
 
