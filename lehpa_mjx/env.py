@@ -66,7 +66,7 @@ import numpy as np
 from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 
-from lehpa_mjx import config_util
+from lehpa_mjx import config_util, jax_util
 from lehpa_mjx.sim import constants, gait, physics, randomize
 
 CONTROL_MODES = ("pd", "passive")
@@ -477,7 +477,7 @@ class ExoEnv(brax_base.Env):
         obs = self._stacked(obs, state.obs, increment)
         reward_hei = {"end": hei, "mean": hei_sum / cfg.substeps_per_step,
                       "rms": jnp.sqrt(hei_sq_sum / cfg.substeps_per_step)}[cfg.reward_hei]
-        finite = jnp.all(jnp.isfinite(obs)) & jnp.all(jnp.isfinite(reward_hei)) & _all_finite(phys)
+        finite = jnp.all(jnp.isfinite(obs)) & jnp.all(jnp.isfinite(reward_hei)) & jax_util.all_finite(phys)
         pitch = phys.exo_qpos[PITCH_INDEX]
         terminated = ((jnp.abs(pitch) > constants.MAX_ABS_EXO_PITCH_RAD)
                       | (jnp.abs(gap) > constants.MAX_BACK_VERTICAL_GAP_M) | ~finite)
@@ -580,11 +580,6 @@ def delayed_targets(previous_start, previous_target, start, target, n: int, late
     now = start + fraction * (target - start)
     before = previous_start + (fraction + 1.0) * (previous_target - previous_start)
     return jnp.where(fraction > 0, now, before)
-
-
-def _all_finite(tree) -> jax.Array:
-    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
 def _device_put_replicated(x, devices):

@@ -316,10 +316,7 @@ def flatten_policy(actor_params, normalizer, td3_config: td3_learner.TD3Config,
             count=jnp.asarray(normalizer["count"], jnp.float32),
             mean=jnp.asarray(normalizer["mean"], jnp.float32),
             summed_sq_dev=jnp.asarray(normalizer["summed_sq_dev"], jnp.float32))
-        # The same float32 ops as td3_networks.normalize.
-        var = jnp.where(state.count > 1.0, state.summed_sq_dev / jnp.maximum(state.count, 1.0), 1.0)
-        std = jnp.maximum(jnp.sqrt(var), td3_networks.NORMALIZER_STD_MIN)
-        mean = jnp.where(state.count > 1.0, state.mean, 0.0)
+        mean, std = td3_networks.mean_and_std(state)  # what td3_networks.normalize applies
         clip = td3_networks.NORMALIZED_OBS_CLIP
     elif env_config.get("scale_observations", False):
         from lehpa_mjx import env as env_lib  # only here: it loads the MuJoCo model stack

@@ -36,7 +36,7 @@ import numpy as np
 import tqdm
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import cli, config_util, env as env_lib, tensorboard_log
+from lehpa_mjx import cli, config_util, env as env_lib, jax_util, tensorboard_log
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import checkpoint as checkpoint_lib
@@ -282,7 +282,7 @@ def _checkpoint(checkpoints, state, clock: Clock, evaluation, chunks: int, num_e
     """A checkpoint of a finite, live state (not one donated to a chunk that Ctrl-C stopped)."""
     if checkpoints is None or state is None or any(x.is_deleted() for x in jax.tree.leaves(state)):
         return
-    if not bool(jax.device_get(td3_lib.learner.all_finite((state.learner, state.normalizer)))):
+    if not bool(jax.device_get(jax_util.all_finite((state.learner, state.normalizer)))):
         return
     host = {"wall_clock_s": clock(), "chunks": chunks,
             "evaluation": evaluation.host_state() if evaluation else {}}

@@ -34,7 +34,7 @@ import optax
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import config_util
+from lehpa_mjx import config_util, jax_util
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import losses as td3_losses
 from lehpa_mjx.td3 import networks as td3_networks
@@ -176,11 +176,6 @@ def _as_key(rng):
     if jnp.issubdtype(rng.dtype, jax.dtypes.prng_key):
         return rng
     return jax.random.wrap_key_data(rng)
-
-
-def all_finite(tree) -> jax.Array:
-    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
 DATA_AXIS = "data"  # the axis of make_mesh's meshes
@@ -377,7 +372,7 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
             "grad_updates": ts.learner.grad_updates,
             "iteration": ts.iteration,
             # Sums are finite iff every term was: catches NaN rewards, losses, parameters.
-            "nonfinite": ~(all_finite((ts.learner, ts.normalizer)) & all_finite(acc)),
+            "nonfinite": ~(jax_util.all_finite((ts.learner, ts.normalizer)) & jax_util.all_finite(acc)),
         }
         return ts, metrics
 

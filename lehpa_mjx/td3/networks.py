@@ -61,11 +61,17 @@ def normalizer_update(state: NormalizerState, obs: jax.Array) -> NormalizerState
     return NormalizerState(count=count, mean=mean, summed_sq_dev=summed_sq_dev)
 
 
-def normalize(state: NormalizerState, obs: jax.Array) -> jax.Array:
-    """(obs - mean) / std, clipped to +-NORMALIZED_OBS_CLIP; identity before two samples."""
+def mean_and_std(state: NormalizerState) -> tuple[jax.Array, jax.Array]:
+    """The mean and std that `normalize` applies: 0 and 1 before two samples."""
     var = jnp.where(state.count > 1.0, state.summed_sq_dev / jnp.maximum(state.count, 1.0), 1.0)
     std = jnp.maximum(jnp.sqrt(var), NORMALIZER_STD_MIN)
     mean = jnp.where(state.count > 1.0, state.mean, 0.0)
+    return mean, std
+
+
+def normalize(state: NormalizerState, obs: jax.Array) -> jax.Array:
+    """(obs - mean) / std, clipped to +-NORMALIZED_OBS_CLIP; identity before two samples."""
+    mean, std = mean_and_std(state)
     return jnp.clip((obs - mean) / std, -NORMALIZED_OBS_CLIP, NORMALIZED_OBS_CLIP)
 
 
