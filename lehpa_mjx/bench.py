@@ -3,6 +3,8 @@
   python -m lehpa_mjx.bench physics [--envs 1024 4096 16384 65536] [--substeps 400]
       physics substeps per second of the full coupled model (passive torques),
       vmapped over env counts, and single-thread C MuJoCo on the same MJCF.
+  python -m lehpa_mjx.bench compile [--configs cpu paper]
+      seconds to trace and to compile the training chunk and the evaluation sweep, cold.
   python -m lehpa_mjx.bench train [--envs ...] [--devices 1 2 4 8]
       env steps/s and gradient updates/s of the whole jitted training iteration;
       --devices: weak scaling over that many devices of the host, --envs per device
@@ -66,6 +68,39 @@ def bench_physics(env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, re
             "c_mujoco_single_thread": bench_c_mujoco()}
 
 
+def bench_compile(config_names=("cpu", "paper")) -> dict:
+    """Seconds to trace and lower, then to XLA-compile, the training chunk and the evaluation
+    sweep of each config, cold (the persistent compilation cache off for this process)."""
+    from lehpa_mjx import env as env_lib, training
+    from lehpa_mjx.eval import selection
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    results = []
+    for name in config_names:
+        _, config = training.load_config(name)
+        env = env_lib.ExoEnv(config.env)
+        row: dict = {"config": name, "chunk_iterations": config.run.chunk_iterations,
+                     "eval_cycles": config.run.eval_cycles, "num_envs": config.td3.num_envs}
+        start = time.perf_counter()
+        programs = training.make_programs(env, config.td3, config.run)
+        lowered = programs.chunk.lower(programs.abstract_state, config.run.chunk_iterations)
+        row["chunk_trace_s"] = time.perf_counter() - start
+        start = time.perf_counter()
+        lowered.compile()
+        row["chunk_compile_s"] = time.perf_counter() - start
+        start = time.perf_counter()
+        evaluation = selection.PaperEvaluation(env, config, name)
+        lowered = evaluation.sweep.lower(evaluation.abstract_selected(programs.abstract_state))
+        row["sweep_trace_s"] = time.perf_counter() - start
+        start = time.perf_counter()
+        lowered.compile()
+        row["sweep_compile_s"] = time.perf_counter() - start
+        results.append(row)
+        print(f"  {name}: chunk {row['chunk_trace_s']:.1f} s trace + {row['chunk_compile_s']:.1f} s compile, "
+              f"sweep {row['sweep_trace_s']:.1f} s + {row['sweep_compile_s']:.1f} s", flush=True)
+    return {"what": "cold compile of the training chunk and the evaluation sweep", "results": results}
+
+
 def bench_c_mujoco(seconds: float = 2.0) -> dict:
     """mj_step, one thread, on the committed MJCF (constraint solver off as in the
     default path); the HEI and the human's hybrid dynamics are ours, not MuJoCo's."""
@@ -90,7 +125,8 @@ def bench_c_mujoco(seconds: float = 2.0) -> dict:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("what", choices=("physics", "train"))
+    parser.add_argument("what", choices=("physics", "train", "compile"))
+    parser.add_argument("--configs", nargs="+", default=["cpu", "paper"], help="compile: the configs")
     parser.add_argument("--envs", type=int, nargs="+")
     parser.add_argument("--substeps", type=int, default=400, help="physics: substeps per timed call")
     parser.add_argument("--devices", type=int, nargs="+",
@@ -103,6 +139,8 @@ def main(argv=None):
     print(f"device: {device_description()}")
     if args.what == "physics":
         data = bench_physics(tuple(args.envs or (1024, 4096, 16384, 65536)), args.substeps, args.repeats)
+    elif args.what == "compile":
+        data = bench_compile(tuple(args.configs))
     else:
         from lehpa_mjx import bench_train
 
