@@ -24,6 +24,7 @@ import sys
 import jax
 
 from lehpa_mjx import cli, training
+from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
 
@@ -57,6 +58,9 @@ def main(argv=None):
         summary = training.run(config, args.out, name=name, progress=args.progress, command=command)
     except KeyboardInterrupt:  # Ctrl-C once training runs is handled inside the loop
         cli.exit_interrupted_before_training()
+    except selection.NothingToExport as stop:
+        print(f"{stop} (log: {args.out / 'log.csv'})", file=sys.stderr)
+        return 130 if stop.stopped_by.startswith("interrupted") else 1
     sel = summary["selected"]["global_ratio"]
     fin = summary["final"]["global_ratio"] if summary["final"] else {"mean": math.nan, "std": math.nan}
     print(f"lambda* selected {sel['mean']:.3f} +- {sel['std']:.3f} (seeds {sel['values']}), final "

@@ -30,6 +30,7 @@ import sys
 import jax
 
 from lehpa_mjx import cli, training
+from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
 
@@ -99,6 +100,9 @@ def main(argv=None):
                                    argv if argv is not None else sys.argv[1:]))
     except KeyboardInterrupt:
         cli.exit_interrupted_before_training()
+    except selection.NothingToExport as stop:
+        print(f"{stop}; continue with: make train RESUME={run_dir}", file=sys.stderr)
+        return 130 if stop.stopped_by.startswith("interrupted") else 1
     _print_summary(summary)
     print(f"wrote {run_dir}/ (log.csv, curve.csv, checkpoints/, policy.json, report.json, summary.json)")
     if summary["stopped_by"] != "budget":

@@ -75,6 +75,15 @@ def evaluation(rms_policy, rms_passive, terminated) -> Evaluation:
                       lam if math.isfinite(lam) else math.inf, np.asarray(terminated, bool))
 
 
+class NothingToExport(RuntimeError):
+    """The run stopped before every seed had an evaluation (Ctrl-C or a non-finite state
+    early on): there is no selected policy to export; its checkpoints, if any, remain."""
+
+    def __init__(self, stopped_by: str):
+        super().__init__(f"stopped ({stopped_by}) before every seed was evaluated: nothing exported")
+        self.stopped_by = stopped_by
+
+
 @dataclasses.dataclass
 class Snapshot:
     """A seed's selected policy: its evaluation, when it was taken, its parameters (host)."""
@@ -231,8 +240,7 @@ class PaperEvaluation:
         self.curve.close()
         selected = [s for s in self.selected if s is not None]
         if len(selected) < self.seeds:
-            raise RuntimeError(f"stopped ({outcome.stopped_by}) before every seed was evaluated; "
-                               f"nothing to export (log: {out_dir / 'log.csv'})")
+            raise NothingToExport(outcome.stopped_by)
         best_seed = max(range(self.seeds), key=lambda k: selected[k].evaluation.score())
         self._export(out_dir, best_seed)
         passive_rms, oracle = self.passive_and_oracle()
