@@ -1,13 +1,16 @@
 """The paper's evaluation during training (lehpa_mjx.eval.selection): the goals' logic by
-hand, and a tiny two-seed run of lehpa_mjx.training end to end, interrupted and resumed."""
+hand, the selection through a checkpoint, and a tiny two-seed run of lehpa_mjx.training
+end to end (the loop's resume: test_training.py)."""
 
+import concurrent.futures
 import csv
 import json
+import types
 
 import numpy as np
 import pytest
 
-from lehpa_mjx import policy_numpy, tensorboard_log, training
+from lehpa_mjx import env as env_lib, policy_numpy, tensorboard_log, training
 from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
@@ -53,34 +56,28 @@ def _rows(path):
 
 
 def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
-    """Two seeds, one chunk, a checkpoint; the resume runs the second chunk: the selection,
-    its evaluations and the first time to the paper's target come back from the checkpoint."""
+    """Two seeds, two chunks, the paper's sweep after each and at the end, the exports."""
     config = training.TrainConfig.from_dict({
         "env": {"delta": "paper", "reward_hei": "rms"},
         "td3": {"num_envs": 4, "batch_size": 32, "buffer_capacity": 4096, "warmup_steps": 8,
                 "actor_hidden": [32, 32], "critic_hidden": [32, 32]},
-        "run": {"chunk_iterations": 4, "seeds": 2, "total_env_steps": 16, "eval_every_chunks": 1,
-                "eval_cycles": 1, "checkpoint_every_chunks": 1}})
-    first = training.run(config, tmp_path, name="smoke", progress=False)
-    assert first["stopped_by"] == "budget" and first["env_steps_per_seed"] == 16
-    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["16"]
-    config = config.with_run(total_env_steps=32)
-    summary = training.run(config, tmp_path, name="smoke", resume=True, progress=False)
+        "run": {"chunk_iterations": 4, "seeds": 2, "total_env_steps": 32, "eval_every_chunks": 1,
+                "eval_cycles": 1, "checkpoint_every_chunks": 2}})
+    summary = training.run(config, tmp_path, name="smoke", progress=False)
     assert summary["stopped_by"] == "budget" and summary["env_steps_per_seed"] == 32
-    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["16", "32"]
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["32"]
     log = _rows(tmp_path / "log.csv")
     assert [(int(r["seed"]), int(r["env_steps"])) for r in log] == [(0, 16), (1, 16), (0, 32), (1, 32)]
     # A chunk in which no episode ended leaves its episode columns empty, never "nan".
     assert "nan" not in (tmp_path / "log.csv").read_text()
     assert all((r["episode_return"] == "") == (float(r["episodes"]) == 0) for r in log)
     curve = _rows(tmp_path / "curve.csv")
-    # Per seed: after chunk 1 and the first session's final one (both at 16, kept by the
-    # resume), after chunk 2 and the final one (at 32).
-    assert [int(r["env_steps"]) for r in curve if r["seed"] == "0"] == [16, 16, 32, 32]
+    # Per seed: after each chunk, then the final one (of the same state as the last chunk's).
+    assert [int(r["env_steps"]) for r in curve if r["seed"] == "0"] == [16, 32, 32]
     assert len(summary["selected"]["global_ratio"]["values"]) == 2
     lam = [float(r["global_ratio"]) for r in curve]
     assert all(np.isfinite(lam)) and summary["oracle_global_ratio"] < 1.0
-    for k in range(2):  # the selected snapshot is the best of all four, resume or not
+    for k in range(2):  # the selected snapshot is the best of the three
         rows = [r for r in curve if int(r["seed"]) == k]
         best = max(rows, key=lambda r: (r["best_targets_met"] == "True", r["all_speeds_completed"] == "True",
                                         -float(r["global_ratio"])))
@@ -91,9 +88,9 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
     for k in range(2):
         rows = [r for r in curve if int(r["seed"]) == k]
         steps, values = zip(*scalars[f"eval/lambda_star/seed{k}"])
-        assert steps == (16, 16, 32, 32)
+        assert steps == (16, 32, 32)
         assert values == pytest.approx([float(r["global_ratio"]) for r in rows], rel=1e-6)
-        assert len(scalars[f"eval/lambda_bar_F_nRS/seed{k}"]) == 4
+        assert len(scalars[f"eval/lambda_bar_F_nRS/seed{k}"]) == 3
         train_rows = [r for r in log if int(r["seed"]) == k]
         for column in ("critic_loss", "actor_loss", "steps_per_s"):
             steps, values = zip(*scalars[f"train/{column}/seed{k}"])
@@ -113,6 +110,42 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
     assert report["global_ratio"] == pytest.approx(summary["exported"]["global_ratio"], rel=1e-9)
     assert top.manifest["training_config"]["env"]["reward_hei"] == "rms"
     assert (tmp_path / "curve.png").stat().st_size > 0
+
+
+def test_the_selection_survives_a_checkpoint(tmp_path):
+    """What a checkpoint keeps of the evaluation (host JSON and the selected parameters)
+    gives back each seed's selected snapshot, its evaluation, the first time to the
+    paper's target and the passive/oracle baseline; no sweep runs (fake evaluations)."""
+    config = training.TrainConfig.from_dict({"run": {"seeds": 2}, "td3": {"actor_hidden": [8], "critic_hidden": [8]}})
+    env = env_lib.ExoEnv(config.env)
+    passive = _passive_rms()
+    baseline = (passive, 0.5 * passive, np.zeros(N_SPEEDS, bool))
+
+    def params(scale):  # two seeds' actor and normaliser, stacked
+        return types.SimpleNamespace(learner=types.SimpleNamespace(actor_params={"w": scale * np.ones((2, 3))}),
+                                     normalizer={"mean": scale * np.ones((2, 25))})
+
+    def evaluation_with_log():
+        ev = selection.PaperEvaluation(env, config, "x")
+        ev.baseline = concurrent.futures.Future()
+        ev.baseline.set_result(baseline)
+        ev.open_log(tmp_path, lambda: 7.0, None, tensorboard_log.ScalarLog(tmp_path))
+        return ev
+
+    ev = evaluation_with_log()
+    no_stop = np.zeros(N_SPEEDS, bool)
+    ev._record(params(1.0), [selection.evaluation(r * passive, passive, no_stop) for r in (0.6, 0.9)], 16, 7.0)
+    ev._record(params(2.0), [selection.evaluation(r * passive, passive, no_stop) for r in (0.7, 0.4)], 32, 7.0)
+    host = json.loads(json.dumps(ev.host_state()))  # as the checkpoint's JSON item stores it
+    restored = selection.PaperEvaluation(env, config, "x")
+    restored.restore(host, ev.selected_tree(params(3.0)))
+    for k, (ratio, steps, scale) in enumerate(((0.6, 16, 1.0), (0.4, 32, 2.0))):
+        snap = restored.selected[k]
+        assert snap.evaluation.global_ratio == pytest.approx(ratio) and snap.env_steps == steps
+        np.testing.assert_array_equal(snap.params["actor"]["w"], scale * np.ones(3))
+    assert restored.first_paper_target == [(7.0, 16), (7.0, 32)]
+    np.testing.assert_array_equal(restored.passive_and_oracle()[0], passive)
+    assert restored.passive_and_oracle()[1].global_ratio == pytest.approx(0.5)
 
 
 def test_scalar_log_keeps_curves_only(tmp_path):
