@@ -27,8 +27,10 @@ test: lint
 test-all: lint
 	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q -n 2 --dist loadfile -m ""
 
-# ruff and mypy, configured in pyproject.toml (also pre-commit hooks: .pre-commit-config.yaml).
+# ruff (format check, then lint) and mypy, configured in pyproject.toml (also pre-commit hooks:
+# .pre-commit-config.yaml; `ruff format lehpa_mjx tests` applies the format).
 lint: $(STAMP)
+	$(PY) -m ruff format --check lehpa_mjx tests
 	$(PY) -m ruff check lehpa_mjx tests
 	$(PY) -m mypy
 

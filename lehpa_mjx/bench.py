@@ -57,15 +57,21 @@ def bench_physics(env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, re
             periods = jnp.full((n,), 1.0)
             states = jax.jit(jax.vmap(model.reset))(phases, periods)
             run = progress_lib.compile_with_phase_line(
-                jax.vmap(lambda s: physics.simulate(model, s, substeps)[0]), states,
-                what=f"{substeps} substeps at {n} envs")
+                jax.vmap(lambda s: physics.simulate(model, s, substeps)[0]),
+                states,
+                what=f"{substeps} substeps at {n} envs",
+            )
             jax.block_until_ready(run(states))  # a first call outside the timing
             seconds = _median_time(lambda: run(states), repeats, lambda: bar.update(1))
-            results.append({"num_envs": n, "substeps": substeps, "seconds": seconds,
-                            "physics_steps_per_s": n * substeps / seconds})
+            results.append(
+                {"num_envs": n, "substeps": substeps, "seconds": seconds, "physics_steps_per_s": n * substeps / seconds}
+            )
             bar.write(f"  {n:7d} envs: {n * substeps / seconds / 1e6:8.2f} M physics steps/s")
-    return {"model": "coupled human + exo (penalty contact)", "results": results,
-            "c_mujoco_single_thread": bench_c_mujoco()}
+    return {
+        "model": "coupled human + exo (penalty contact)",
+        "results": results,
+        "c_mujoco_single_thread": bench_c_mujoco(),
+    }
 
 
 def bench_compile(config_names=("cpu", "paper")) -> dict:
@@ -79,8 +85,12 @@ def bench_compile(config_names=("cpu", "paper")) -> dict:
     for name in config_names:
         _, config = training.load_config(name)
         env = env_lib.ExoEnv(config.env)
-        row: dict = {"config": name, "chunk_iterations": config.run.chunk_iterations,
-                     "eval_cycles": config.run.eval_cycles, "num_envs": config.td3.num_envs}
+        row: dict = {
+            "config": name,
+            "chunk_iterations": config.run.chunk_iterations,
+            "eval_cycles": config.run.eval_cycles,
+            "num_envs": config.td3.num_envs,
+        }
         start = time.perf_counter()
         programs = training.make_programs(env, config.td3, config.run)
         lowered = programs.chunk.lower(programs.abstract_state, config.run.chunk_iterations)
@@ -96,8 +106,11 @@ def bench_compile(config_names=("cpu", "paper")) -> dict:
         lowered.compile()
         row["sweep_compile_s"] = time.perf_counter() - start
         results.append(row)
-        print(f"  {name}: chunk {row['chunk_trace_s']:.1f} s trace + {row['chunk_compile_s']:.1f} s compile, "
-              f"sweep {row['sweep_trace_s']:.1f} s + {row['sweep_compile_s']:.1f} s", flush=True)
+        print(
+            f"  {name}: chunk {row['chunk_trace_s']:.1f} s trace + {row['chunk_compile_s']:.1f} s compile, "
+            f"sweep {row['sweep_trace_s']:.1f} s + {row['sweep_compile_s']:.1f} s",
+            flush=True,
+        )
     return {"what": "cold compile of the training chunk and the evaluation sweep", "results": results}
 
 
@@ -118,8 +131,10 @@ def bench_c_mujoco(seconds: float = 2.0) -> dict:
             if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:  # would time a diverged state
                 raise FloatingPointError(f"C MuJoCo diverged on {path.name} (bad qacc at t = {d.time:.3f} s)")
         out[name] = {"steps_per_s": steps / (time.perf_counter() - start), "nv": m.nv}
-    print(f"  C MuJoCo mj_step, 1 thread: scene {out['scene']['steps_per_s'] / 1e3:.0f} k/s, "
-          f"exo {out['exo']['steps_per_s'] / 1e3:.0f} k/s")
+    print(
+        f"  C MuJoCo mj_step, 1 thread: scene {out['scene']['steps_per_s'] / 1e3:.0f} k/s, "
+        f"exo {out['exo']['steps_per_s'] / 1e3:.0f} k/s"
+    )
     return out
 
 
@@ -129,11 +144,16 @@ def main(argv=None):
     parser.add_argument("--configs", nargs="+", default=["cpu", "paper"], help="compile: the configs")
     parser.add_argument("--envs", type=int, nargs="+")
     parser.add_argument("--substeps", type=int, default=400, help="physics: substeps per timed call")
-    parser.add_argument("--devices", type=int, nargs="+",
-                        help="train: device counts (weak scaling; --envs are per device)")
+    parser.add_argument(
+        "--devices", type=int, nargs="+", help="train: device counts (weak scaling; --envs are per device)"
+    )
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "bench",
-                        help="default runs/bench; experiments/results to record a result")
+    parser.add_argument(
+        "--out",
+        type=pathlib.Path,
+        default=constants.RUNS_DIR / "bench",
+        help="default runs/bench; experiments/results to record a result",
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     print(f"device: {device_description()}")
@@ -144,10 +164,16 @@ def main(argv=None):
     else:
         from lehpa_mjx import bench_train
 
-        data = bench_train.bench_train(**({"env_counts": tuple(args.envs)} if args.envs else {}),
-                                       **({"devices": tuple(args.devices)} if args.devices else {}))
-    data.update(device=device_description(), date=datetime.date.today().isoformat(),
-                jax=jax.__version__, mujoco=mujoco.__version__)
+        data = bench_train.bench_train(
+            **({"env_counts": tuple(args.envs)} if args.envs else {}),
+            **({"devices": tuple(args.devices)} if args.devices else {}),
+        )
+    data.update(
+        device=device_description(),
+        date=datetime.date.today().isoformat(),
+        jax=jax.__version__,
+        mujoco=mujoco.__version__,
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     kind = jax.devices()[0].device_kind.replace(" ", "_")
     scaling = "_scaling" if args.what == "train" and args.devices else ""

@@ -28,9 +28,14 @@ from lehpa_mjx import training
 DEFAULT_ENV_COUNTS = {"gpu": (1024, 4096, 16384), "cpu": (8, 32)}
 
 
-def bench_train(env_counts: Optional[Sequence[int]] = None, iterations: int = 20, repeats: int = 3,
-                config_overrides: Optional[Mapping] = None, config: Optional[str] = None,
-                devices: Sequence[int] = (1,)) -> dict:
+def bench_train(
+    env_counts: Optional[Sequence[int]] = None,
+    iterations: int = 20,
+    repeats: int = 3,
+    config_overrides: Optional[Mapping] = None,
+    config: Optional[str] = None,
+    devices: Sequence[int] = (1,),
+) -> dict:
     """env steps/s and gradient updates/s per device count and env count (per device);
     plain JSON-able data."""
     name, base = training.load_config(config or training.default_config_name())
@@ -40,10 +45,15 @@ def bench_train(env_counts: Optional[Sequence[int]] = None, iterations: int = 20
     results = []
     for d, n_per_device in ((int(d), int(n)) for d in devices for n in env_counts):
         n = d * n_per_device
-        cfg = td3.TD3Config.from_dict({
-            **learner_base, "num_envs": n, "batch_size": d * learner_base["batch_size"],
-            "buffer_capacity": d * max(learner_base["buffer_capacity"], n_per_device),
-            "data_shards": d})
+        cfg = td3.TD3Config.from_dict(
+            {
+                **learner_base,
+                "num_envs": n,
+                "batch_size": d * learner_base["batch_size"],
+                "buffer_capacity": d * max(learner_base["buffer_capacity"], n_per_device),
+                "data_shards": d,
+            }
+        )
         learner = td3.make_train(env, cfg, td3.make_mesh(d))
         start = time.perf_counter()
         ts = learner.init(jax.random.key(0))
@@ -57,21 +67,35 @@ def bench_train(env_counts: Optional[Sequence[int]] = None, iterations: int = 20
             jax.block_until_ready((ts, metrics))
             times.append(time.perf_counter() - start)
         seconds = statistics.median(times)
-        row = {"devices": d, "num_envs": n, "envs_per_device": n_per_device,
-               "batch_size": cfg.batch_size, "iterations": iterations, "seconds": seconds,
-               "iteration_ms": 1e3 * seconds / iterations,
-               "env_steps_per_s": n * iterations / seconds,
-               "physics_steps_per_s": n * iterations * env.config.substeps_per_step / seconds,
-               "grad_updates_per_s": cfg.grad_updates_per_step * iterations / seconds,
-               "first_chunk_s": compile_s}
+        row = {
+            "devices": d,
+            "num_envs": n,
+            "envs_per_device": n_per_device,
+            "batch_size": cfg.batch_size,
+            "iterations": iterations,
+            "seconds": seconds,
+            "iteration_ms": 1e3 * seconds / iterations,
+            "env_steps_per_s": n * iterations / seconds,
+            "physics_steps_per_s": n * iterations * env.config.substeps_per_step / seconds,
+            "grad_updates_per_s": cfg.grad_updates_per_step * iterations / seconds,
+            "first_chunk_s": compile_s,
+        }
         results.append(row)
-        print(f"  {d} device(s), {n:7d} envs: {row['env_steps_per_s']:10.0f} env steps/s, "
-              f"{row['grad_updates_per_s']:8.1f} grad updates/s, {row['iteration_ms']:.1f} ms/iteration "
-              f"(first chunk, with compile: {compile_s:.1f} s)", flush=True)
+        print(
+            f"  {d} device(s), {n:7d} envs: {row['env_steps_per_s']:10.0f} env steps/s, "
+            f"{row['grad_updates_per_s']:8.1f} grad updates/s, {row['iteration_ms']:.1f} ms/iteration "
+            f"(first chunk, with compile: {compile_s:.1f} s)",
+            flush=True,
+        )
         del ts, metrics
-    return {"config": name, "device_kind": jax.devices()[0].device_kind,
-            "backend": jax.default_backend(), "device_count": len(jax.devices()),
-            # batch_size and buffer_capacity per device (the rows have the global batch);
-            # data_shards is the row's device count.
-            "td3": {k: v for k, v in learner_base.items() if k not in ("num_envs", "data_shards")},
-            "substeps_per_step": env.config.substeps_per_step, "results": results}
+    return {
+        "config": name,
+        "device_kind": jax.devices()[0].device_kind,
+        "backend": jax.default_backend(),
+        "device_count": len(jax.devices()),
+        # batch_size and buffer_capacity per device (the rows have the global batch);
+        # data_shards is the row's device count.
+        "td3": {k: v for k, v in learner_base.items() if k not in ("num_envs", "data_shards")},
+        "substeps_per_step": env.config.substeps_per_step,
+        "results": results,
+    }

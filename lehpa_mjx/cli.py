@@ -19,8 +19,7 @@ INPUT_ERROR_EXIT_CODE = 2
 # The user's input is wrong, not the code: a missing or misplaced path, an unwritable
 # --out, a bad value. ValueError covers policy_numpy.PolicyFileError,
 # td3.checkpoint.CheckpointError and the config classes' key and value errors.
-INPUT_ERRORS = (FileNotFoundError, NotADirectoryError, IsADirectoryError, FileExistsError,
-                PermissionError, ValueError)
+INPUT_ERRORS = (FileNotFoundError, NotADirectoryError, IsADirectoryError, FileExistsError, PermissionError, ValueError)
 
 
 def verbose_requested(argv: Optional[Sequence[str]] = None) -> bool:
@@ -32,13 +31,11 @@ def verbose_requested(argv: Optional[Sequence[str]] = None) -> bool:
 
 def add_verbose(parser):
     """Adds --verbose to an argparse parser (read by `verbose_requested`, so `run` sees it)."""
-    parser.add_argument(VERBOSE_FLAG, action="store_true",
-                        help="show library banners, warnings and full tracebacks")
+    parser.add_argument(VERBOSE_FLAG, action="store_true", help="show library banners, warnings and full tracebacks")
     return parser
 
 
-def run(main_fn: Callable[[Optional[Sequence[str]]], Optional[int]],
-        argv: Optional[Sequence[str]] = None) -> int:
+def run(main_fn: Callable[[Optional[Sequence[str]]], Optional[int]], argv: Optional[Sequence[str]] = None) -> int:
     """`main_fn(argv)`'s exit code (None is 0); an input error is one line and exit code 2.
 
     SystemExit and KeyboardInterrupt pass through untouched (argparse's errors; the
@@ -71,6 +68,7 @@ def in_background(fn, *args, **kwargs):
             future.set_result(fn(*args, **kwargs))
         except BaseException as err:  # handed to whoever waits on the result
             future.set_exception(err)
+
     threading.Thread(target=work, daemon=True).start()
     return future
 

@@ -140,25 +140,32 @@ class EnvConfig:
     def __post_init__(self):
         config_util.check_fields(self, _RULES)
         if self.scale_observations and (self.observation_history > 1 or self.observe_previous_action):
-            raise ValueError("EnvConfig.scale_observations scales the 25 signals only: use the "
-                             "normaliser (td3.normalize_observations) with an observation history "
-                             "or the previous action")
+            raise ValueError(
+                "EnvConfig.scale_observations scales the 25 signals only: use the "
+                "normaliser (td3.normalize_observations) with an observation history "
+                "or the previous action"
+            )
         if isinstance(self.randomization, Mapping):
             object.__setattr__(self, "randomization", randomize.RandomizationConfig.from_dict(self.randomization))
         if not (self.randomization is None or isinstance(self.randomization, randomize.RandomizationConfig)):
-            raise ValueError(f"EnvConfig.randomization must be None or a RandomizationConfig (or its dict), "
-                             f"got {self.randomization!r}")
+            raise ValueError(
+                f"EnvConfig.randomization must be None or a RandomizationConfig (or its dict), "
+                f"got {self.randomization!r}"
+            )
         if self.randomization is not None and self.randomization.max_latency_substeps > self.substeps_per_step:
-            raise ValueError(f"EnvConfig.randomization: a latency of {self.randomization.max_latency_substeps} "
-                             f"substeps is longer than a policy step ({self.substeps_per_step} substeps)")
+            raise ValueError(
+                f"EnvConfig.randomization: a latency of {self.randomization.max_latency_substeps} "
+                f"substeps is longer than a policy step ({self.substeps_per_step} substeps)"
+            )
         if self.period_min_s > self.period_max_s:
             raise ValueError(
                 f"EnvConfig.period_min_s ({self.period_min_s}) must not exceed "
-                f"EnvConfig.period_max_s ({self.period_max_s})")
+                f"EnvConfig.period_max_s ({self.period_max_s})"
+            )
         if self.time_limit and self.horizon_steps < 1:
             raise ValueError(
-                f"EnvConfig.horizon_s ({self.horizon_s}) is shorter than one policy step "
-                f"({self.policy_dt_s} s)")
+                f"EnvConfig.horizon_s ({self.horizon_s}) is shorter than one policy step ({self.policy_dt_s} s)"
+            )
 
     @property
     def policy_dt_s(self) -> float:
@@ -237,8 +244,10 @@ def load_delta(kind: str = "measured", path=None) -> np.ndarray:
     if kind != "measured":
         raise ValueError(f"delta={kind!r}; choose one of {DELTA_KINDS}")
     path = pathlib.Path(path) if path else constants.DELTA_MEASURED_JSON
-    hint = (f"`python -m lehpa_mjx.sim.passive --out DIR` writes DIR/{constants.DELTA_MEASURED_JSON.name} "
-            f"(copy it to {constants.DELTA_MEASURED_JSON.parent}), or use delta='paper'")
+    hint = (
+        f"`python -m lehpa_mjx.sim.passive --out DIR` writes DIR/{constants.DELTA_MEASURED_JSON.name} "
+        f"(copy it to {constants.DELTA_MEASURED_JSON.parent}), or use delta='paper'"
+    )
     if not path.is_file():
         raise FileNotFoundError(f"measured Delta: {path} not found; {hint}")
     try:
@@ -247,10 +256,13 @@ def load_delta(kind: str = "measured", path=None) -> np.ndarray:
     except (ValueError, KeyError, TypeError) as err:
         raise ValueError(
             f"measured Delta: {path} has no valid `delta_measured` with the 11 components "
-            f"{constants.HEI_COMPONENTS} ({type(err).__name__}: {err}); {hint}") from err
+            f"{constants.HEI_COMPONENTS} ({type(err).__name__}: {err}); {hint}"
+        ) from err
     if not np.all(np.isfinite(values) & (values > 0)):
-        raise ValueError(f"measured Delta: {path} `delta_measured` must be finite and > 0, "
-                         f"got {dict(zip(constants.HEI_COMPONENTS, values.tolist()))}")
+        raise ValueError(
+            f"measured Delta: {path} `delta_measured` must be finite and > 0, "
+            f"got {dict(zip(constants.HEI_COMPONENTS, values.tolist()))}"
+        )
     return values
 
 
@@ -297,15 +309,26 @@ class EnvPipelineState:
     target_before_previous: Optional[jax.Array] = None
 
 
-_METRIC_KEYS = ("termination", "nonfinite", "exo_pitch_rad", "back_vertical_gap_m",
-                "joint_error_rad", "max_abs_torque_nm", "hei_abs_mean")
+_METRIC_KEYS = (
+    "termination",
+    "nonfinite",
+    "exo_pitch_rad",
+    "back_vertical_gap_m",
+    "joint_error_rad",
+    "max_abs_torque_nm",
+    "hei_abs_mean",
+)
 
 
 class ExoEnv(brax_base.Env):
     """The coupled human-exoskeleton walking task (module docstring); unbatched."""
 
-    def __init__(self, config: EnvConfig = EnvConfig(), model: Optional[physics.CoupledModel] = None,
-                 wearer_pool: Optional[randomize.WearerPool] = None):
+    def __init__(
+        self,
+        config: EnvConfig = EnvConfig(),
+        model: Optional[physics.CoupledModel] = None,
+        wearer_pool: Optional[randomize.WearerPool] = None,
+    ):
         """`wearer_pool`: the bodies that randomisation draws from (default: drawn from
         `config.randomization`'s ranges; its wearer 0 is the nominal one)."""
         if not isinstance(config, EnvConfig):
@@ -317,15 +340,16 @@ class ExoEnv(brax_base.Env):
         self.wearer_pool = None
         if config.randomization is not None:
             self.wearer_pool = wearer_pool or randomize.WearerPool.draw(
-                config.randomization, self.model.exo_design, self.model.config)
+                config.randomization, self.model.exo_design, self.model.config
+            )
         self.delta = load_delta(config.delta, config.delta_file or None)  # (11,)
         self.obs_scale = observation_scale(self.delta)  # (25,)
         self.joint_dof = np.asarray(self.model.actuator_dof)  # (4,) exo qpos = qvel indices
-        self.torque_limit = np.minimum(config.torque_limit_nm,
-                                       np.asarray(self.model.actuator_limit)).astype(np.float32)
+        self.torque_limit = np.minimum(config.torque_limit_nm, np.asarray(self.model.actuator_limit)).astype(np.float32)
         dt = self.model.dt
-        self.filter_alpha = float(1.0 - math.exp(-2.0 * math.pi * config.filter_cutoff_hz * dt)
-                                  ) if config.filter_cutoff_hz > 0 else 1.0
+        self.filter_alpha = (
+            float(1.0 - math.exp(-2.0 * math.pi * config.filter_cutoff_hz * dt)) if config.filter_cutoff_hz > 0 else 1.0
+        )
 
     # --- Brax API ---------------------------------------------------------------
     @property
@@ -364,7 +388,8 @@ class ExoEnv(brax_base.Env):
         speed_lo, speed_hi = cfg.speed_range_kmh
         speed = jax.random.uniform(k_speed, (), minval=speed_lo, maxval=speed_hi)
         variation, period = randomize.sample(  # randomization is set whenever wearer_pool is
-            cast(randomize.RandomizationConfig, cfg.randomization), k_draw, self.model, self.wearer_pool, speed)
+            cast(randomize.RandomizationConfig, cfg.randomization), k_draw, self.model, self.wearer_pool, speed
+        )
         return self.reset_to(phase0, period, variation, k_sensor)
 
     def model_for(self, variation: Optional[randomize.Variation]) -> physics.CoupledModel:
@@ -375,8 +400,9 @@ class ExoEnv(brax_base.Env):
             variation = randomize.nominal(self.model)
         return randomize.apply(self.model, self.wearer_pool, variation)
 
-    def reset_to(self, phase0, period_s, variation: Optional[randomize.Variation] = None,
-                 sensor_rng: Optional[jax.Array] = None) -> brax_base.State:
+    def reset_to(
+        self, phase0, period_s, variation: Optional[randomize.Variation] = None, sensor_rng: Optional[jax.Array] = None
+    ) -> brax_base.State:
         """A fresh episode at a given phase (cycles) and period (s); with randomisation,
         of a given draw (default `randomize.nominal`) and sensor-noise key (default key 0)."""
         if self.wearer_pool is None and variation is not None:
@@ -393,15 +419,20 @@ class ExoEnv(brax_base.Env):
             sensor_rng = jax.random.PRNGKey(0) if sensor_rng is None else sensor_rng
             sensor_rng, k_noise = jax.random.split(sensor_rng)
             obs = self._sensed(self._true_observation(phys, hei), variation, variation.obs_offset, k_noise)
-            extra = dict(variation=variation, sensor_offset=variation.obs_offset, sensor_rng=sensor_rng,
-                         target_before_previous=angles)
+            extra = dict(
+                variation=variation,
+                sensor_offset=variation.obs_offset,
+                sensor_rng=sensor_rng,
+                target_before_previous=angles,
+            )
         obs = self._stacked(obs, jnp.tile(obs, self.config.observation_history), jnp.zeros(self.action_size))
-        pipeline = EnvPipelineState(physics=phys, previous_target=angles, filtered_target=angles,
-                                    step=jnp.zeros((), jnp.int32), **extra)
+        pipeline = EnvPipelineState(
+            physics=phys, previous_target=angles, filtered_target=angles, step=jnp.zeros((), jnp.int32), **extra
+        )
         zero = jnp.zeros((), jnp.float32)
         metrics = {k: zero for k in _METRIC_KEYS}
         metrics.update(self._state_metrics(model, phys, hei, gap))
-        info = {"truncation": zero, "hei_sq_mean": hei ** 2}
+        info = {"truncation": zero, "hei_sq_mean": hei**2}
         n = self.config.substeps_per_step
         if self.config.record_substep_hei:  # the same pytree as `step`'s
             info["hei_substeps"] = jnp.broadcast_to(hei, (n, hei.shape[0]))
@@ -410,8 +441,7 @@ class ExoEnv(brax_base.Env):
             info["physics_substeps"] = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), phys)
             shapes = jax.eval_shape(model.substep, phys, jnp.zeros(self.action_size))[1]
             info["substep_info"] = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), shapes)
-        return brax_base.State(pipeline_state=pipeline, obs=obs, reward=zero, done=zero,
-                               metrics=metrics, info=info)
+        return brax_base.State(pipeline_state=pipeline, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
         """One policy step: 80 substeps of PD on the interpolated target (or zero torque)."""
@@ -443,20 +473,24 @@ class ExoEnv(brax_base.Env):
             else:
                 filtered = filtered + self.filter_alpha * (applied_target - filtered)
                 theta, theta_dot = phys.exo_qpos[self.joint_dof], phys.exo_qvel[self.joint_dof]
-                torque = jnp.clip(cfg.pd_p_nm_per_rad * (filtered - theta)
-                                  - cfg.pd_d_nms_per_rad * theta_dot, -limit, limit)
+                torque = jnp.clip(
+                    cfg.pd_p_nm_per_rad * (filtered - theta) - cfg.pd_d_nms_per_rad * theta_dot, -limit, limit
+                )
             phys, info = model.substep(phys, torque)
             max_torque = jnp.maximum(max_torque, jnp.max(jnp.abs(torque)))
             hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
-            recorded = ((info.hei, model.foot_totals(info.contact_normal_n)) if cfg.record_substep_hei else None,
-                        (phys, info) if cfg.record_substep_physics else None,
-                        self._true_observation(before, info.hei) if record_obs else None)
-            return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei ** 2), recorded
+            recorded = (
+                (info.hei, model.foot_totals(info.contact_normal_n)) if cfg.record_substep_hei else None,
+                (phys, info) if cfg.record_substep_physics else None,
+                self._true_observation(before, info.hei) if record_obs else None,
+            )
+            return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei**2), recorded
 
         n_hei = len(constants.HEI_COMPONENTS)
         carry0 = (ps.physics, ps.filtered_target, jnp.zeros(()), jnp.zeros(n_hei), jnp.zeros(n_hei))
-        (phys, filtered, max_torque, hei_sum, hei_sq_sum), (substep_forces, phys_substeps, substep_obs) = (
-            jax.lax.scan(substep, carry0, applied))
+        (phys, filtered, max_torque, hei_sum, hei_sq_sum), (substep_forces, phys_substeps, substep_obs) = jax.lax.scan(
+            substep, carry0, applied
+        )
 
         hei, gap = model.hei_and_back_gap(phys)
         extra = {}
@@ -470,17 +504,24 @@ class ExoEnv(brax_base.Env):
             drift = v.obs_drift_std * math.sqrt(cfg.policy_dt_s) * jax.random.normal(k_drift, (randomize.N_OBS,))
             offset = jnp.clip(ps.sensor_offset + drift, -v.obs_offset_max, v.obs_offset_max)
             obs = self._sensed(true_obs, v, offset, k_noise)
-            extra = dict(variation=v, sensor_offset=offset, sensor_rng=sensor_rng,
-                         target_before_previous=ps.previous_target)
+            extra = dict(
+                variation=v, sensor_offset=offset, sensor_rng=sensor_rng, target_before_previous=ps.previous_target
+            )
         else:
             obs = self._observation(phys, hei)
         obs = self._stacked(obs, state.obs, increment)
-        reward_hei = {"end": hei, "mean": hei_sum / cfg.substeps_per_step,
-                      "rms": jnp.sqrt(hei_sq_sum / cfg.substeps_per_step)}[cfg.reward_hei]
+        reward_hei = {
+            "end": hei,
+            "mean": hei_sum / cfg.substeps_per_step,
+            "rms": jnp.sqrt(hei_sq_sum / cfg.substeps_per_step),
+        }[cfg.reward_hei]
         finite = jnp.all(jnp.isfinite(obs)) & jnp.all(jnp.isfinite(reward_hei)) & jax_util.all_finite(phys)
         pitch = phys.exo_qpos[PITCH_INDEX]
-        terminated = ((jnp.abs(pitch) > constants.MAX_ABS_EXO_PITCH_RAD)
-                      | (jnp.abs(gap) > constants.MAX_BACK_VERTICAL_GAP_M) | ~finite)
+        terminated = (
+            (jnp.abs(pitch) > constants.MAX_ABS_EXO_PITCH_RAD)
+            | (jnp.abs(gap) > constants.MAX_BACK_VERTICAL_GAP_M)
+            | ~finite
+        )
         steps = ps.step + 1
         truncated = (steps >= cfg.horizon_steps) & ~terminated if cfg.time_limit else jnp.zeros((), bool)
         r = jnp.where(finite, reward(reward_hei, self.delta), 0.0)
@@ -488,8 +529,7 @@ class ExoEnv(brax_base.Env):
         f32 = lambda x: x.astype(jnp.float32)
         metrics = dict(self._state_metrics(model, phys, hei, gap))
         metrics = {k: jnp.where(finite, v, 0.0) for k, v in metrics.items()}
-        metrics.update(termination=f32(terminated), nonfinite=f32(~finite),
-                       max_abs_torque_nm=f32(max_torque))
+        metrics.update(termination=f32(terminated), nonfinite=f32(~finite), max_abs_torque_nm=f32(max_torque))
         info = dict(state.info)
         info["truncation"] = f32(truncated)
         # Mean over the 2 kHz substeps of HEI^2: the RMS of Eq. (6) without aliasing.
@@ -500,9 +540,15 @@ class ExoEnv(brax_base.Env):
         if cfg.record_substep_physics:
             info["physics_substeps"], info["substep_info"] = phys_substeps
         return state.replace(
-            pipeline_state=EnvPipelineState(physics=phys, previous_target=target, filtered_target=filtered,
-                                            step=steps, **extra),
-            obs=obs, reward=f32(r), done=f32(terminated | truncated), metrics=metrics, info=info)
+            pipeline_state=EnvPipelineState(
+                physics=phys, previous_target=target, filtered_target=filtered, step=steps, **extra
+            ),
+            obs=obs,
+            reward=f32(r),
+            done=f32(terminated | truncated),
+            metrics=metrics,
+            info=info,
+        )
 
     # --- pieces -----------------------------------------------------------------------
     def _true_observation(self, phys, hei):
@@ -516,7 +562,7 @@ class ExoEnv(brax_base.Env):
         cfg = self.config
         parts = [signals]
         if cfg.observation_history > 1:
-            parts.append(earlier_obs[:signals.shape[0] * (cfg.observation_history - 1)])
+            parts.append(earlier_obs[: signals.shape[0] * (cfg.observation_history - 1)])
         if cfg.observe_previous_action:
             parts.append(increment)
         return jnp.concatenate(parts) if len(parts) > 1 else signals
@@ -541,8 +587,12 @@ class ExoEnv(brax_base.Env):
 
     def _state_metrics(self, model, phys, hei, gap):
         error = model.human_angles(phys)[HUMAN_ANGLE_INDEX] - phys.exo_qpos[self.joint_dof]
-        return {"exo_pitch_rad": phys.exo_qpos[PITCH_INDEX], "back_vertical_gap_m": gap,
-                "joint_error_rad": jnp.mean(jnp.abs(error)), "hei_abs_mean": jnp.mean(jnp.abs(hei))}
+        return {
+            "exo_pitch_rad": phys.exo_qpos[PITCH_INDEX],
+            "back_vertical_gap_m": gap,
+            "joint_error_rad": jnp.mean(jnp.abs(error)),
+            "hei_abs_mean": jnp.mean(jnp.abs(hei)),
+        }
 
     # --- built-in policies --------------------------------------------------------------
     def passive_policy(self, state: brax_base.State) -> jax.Array:
@@ -556,12 +606,14 @@ class ExoEnv(brax_base.Env):
         is a physics check and a reference, not a learnable policy. Batched states
         are fine (vmapped inside).
         """
+
         def one(ps):
             phys = ps.physics
             ahead = phys.replace(time_s=phys.time_s + self.config.oracle_lookahead_s)
             human = self.model_for(ps.variation).human_angles(ahead)[HUMAN_ANGLE_INDEX]
-            increment = jnp.clip(human - phys.exo_qpos[self.joint_dof],
-                                 -constants.ACTION_SCALE_RAD, constants.ACTION_SCALE_RAD)
+            increment = jnp.clip(
+                human - phys.exo_qpos[self.joint_dof], -constants.ACTION_SCALE_RAD, constants.ACTION_SCALE_RAD
+            )
             return increment / constants.ACTION_SCALE_RAD if self.config.normalized_actions else increment
 
         ps = state.pipeline_state
@@ -587,8 +639,7 @@ def _device_put_replicated(x, devices):
     sharded over `devices` (the in-line definition of chex#440)."""
     mesh = jax.sharding.Mesh(np.asarray(devices), ("devices",))
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
-    return jax.tree.map(
-        lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+    return jax.tree.map(lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
 
 
 def install_brax_jax_compat() -> None:
@@ -615,5 +666,4 @@ def wrap_for_brax(env: ExoEnv, episode_length: Optional[int] = None):
     """`brax.envs.wrappers.training.wrap` with action_repeat=1 (vmapped, auto-reset)."""
     if env.config.time_limit:
         raise ValueError("wrap_for_brax needs EnvConfig.time_limit=False (see brax_training_env)")
-    return brax_training.wrap(env, episode_length=episode_length or env.config.horizon_steps,
-                              action_repeat=1)
+    return brax_training.wrap(env, episode_length=episode_length or env.config.horizon_steps, action_repeat=1)

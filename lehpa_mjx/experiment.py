@@ -32,27 +32,43 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--config", required=True, help="name in experiments/configs, JSON file or inline JSON")
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--time-budget-s", type=float, default=480.0,
-                        help="stop training after this much wall clock (then evaluate and export)")
+    parser.add_argument(
+        "--time-budget-s",
+        type=float,
+        default=480.0,
+        help="stop training after this much wall clock (then evaluate and export)",
+    )
     parser.add_argument("--max-env-steps", type=int, default=0, help="also stop at this many env steps per seed")
     parser.add_argument("--eval-every-s", type=float, default=15.0)
-    parser.add_argument("--eval-cycles", type=int, default=constants.EVAL_CYCLES,
-                        help="measured gait cycles per speed in the evaluations")
+    parser.add_argument(
+        "--eval-cycles",
+        type=int,
+        default=constants.EVAL_CYCLES,
+        help="measured gait cycles per speed in the evaluations",
+    )
     parser.add_argument("--checkpoint-every-chunks", type=int, default=0, help="0 (default): no checkpoints")
     parser.add_argument("--out", type=pathlib.Path, required=True)
-    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
-                        help="a progress bar (default on)")
+    parser.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=True, help="a progress bar (default on)"
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
-    jax.config.update("jax_default_matmul_precision",
-                      os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest"))
+    jax.config.update("jax_default_matmul_precision", os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest"))
     name, config = training.load_config(args.config)
     config = config.with_run(
-        seeds=args.seeds, time_budget_s=args.time_budget_s, total_env_steps=args.max_env_steps,
-        eval_every_s=args.eval_every_s, eval_every_chunks=0, eval_cycles=args.eval_cycles,
-        checkpoint_every_chunks=args.checkpoint_every_chunks)
-    print(f"config {name}: {config.description}; {args.seeds} seeds x {config.td3.num_envs} envs on "
-          f"{jax.devices()[0].device_kind}; budget {args.time_budget_s:.0f} s", flush=True)
+        seeds=args.seeds,
+        time_budget_s=args.time_budget_s,
+        total_env_steps=args.max_env_steps,
+        eval_every_s=args.eval_every_s,
+        eval_every_chunks=0,
+        eval_cycles=args.eval_cycles,
+        checkpoint_every_chunks=args.checkpoint_every_chunks,
+    )
+    print(
+        f"config {name}: {config.description}; {args.seeds} seeds x {config.td3.num_envs} envs on "
+        f"{jax.devices()[0].device_kind}; budget {args.time_budget_s:.0f} s",
+        flush=True,
+    )
     command = "python -m lehpa_mjx.experiment " + " ".join(argv if argv is not None else sys.argv[1:])
     try:
         summary = training.run(config, args.out, name=name, progress=args.progress, command=command)
@@ -63,10 +79,12 @@ def main(argv=None):
         return 130 if stop.stopped_by.startswith("interrupted") else 1
     sel = summary["selected"]["global_ratio"]
     fin = summary["final"]["global_ratio"] if summary["final"] else {"mean": math.nan, "std": math.nan}
-    print(f"lambda* selected {sel['mean']:.3f} +- {sel['std']:.3f} (seeds {sel['values']}), final "
-          f"{fin['mean']:.3f} +- {fin['std']:.3f}; oracle {summary['oracle_global_ratio']:.3f}; "
-          f"time to lambda* <= 0.65: {summary['time_to_paper_target_s']}; best targets met "
-          f"(selected): {summary['selected']['best_targets_met']}; stopped by {summary['stopped_by']}")
+    print(
+        f"lambda* selected {sel['mean']:.3f} +- {sel['std']:.3f} (seeds {sel['values']}), final "
+        f"{fin['mean']:.3f} +- {fin['std']:.3f}; oracle {summary['oracle_global_ratio']:.3f}; "
+        f"time to lambda* <= 0.65: {summary['time_to_paper_target_s']}; best targets met "
+        f"(selected): {summary['selected']['best_targets_met']}; stopped by {summary['stopped_by']}"
+    )
     return 0 if summary["stopped_by"] == "budget" else 1
 
 

@@ -60,14 +60,21 @@ import orbax.checkpoint as ocp
 from lehpa_mjx import cli
 from lehpa_mjx.sim import constants
 from lehpa_mjx import policy_numpy
-from lehpa_mjx.policy_numpy import (BIN_NAME, FORMAT_VERSION, MANIFEST_NAME, PolicyFileError,
-                                    load_flat, sha256_file)
+from lehpa_mjx.policy_numpy import BIN_NAME, FORMAT_VERSION, MANIFEST_NAME, PolicyFileError, load_flat, sha256_file
 from lehpa_mjx.td3 import networks as td3_networks
 from lehpa_mjx.td3 import checkpoint as checkpoint_lib
 from lehpa_mjx.td3 import learner as td3_learner
 
-__all__ = ["FORMAT_VERSION", "PolicyFileError", "export", "export_params", "load_flat",
-           "load_jax", "bench_latency", "main"]
+__all__ = [
+    "FORMAT_VERSION",
+    "PolicyFileError",
+    "export",
+    "export_params",
+    "load_flat",
+    "load_jax",
+    "bench_latency",
+    "main",
+]
 
 JAX_NAME = "policy.jax"
 CONFIG_NAME = "config.json"
@@ -75,10 +82,14 @@ TD3_CONFIG_NAME = "td3_config.json"  # the learner's config, beside config.json 
 CONFIG_SEARCH_LEVELS = 3  # folders above SOURCE searched for config.json
 NO_CLIP = float(np.finfo(np.float32).max)  # obs_clip of a policy without a normaliser
 BIN_ORDER = "obs_mean, obs_std, obs_clip, then per layer in order: <layer>/kernel, <layer>/bias"
-FORWARD = ("x = clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip); for each layer: "
-           "x = activation(x @ kernel + bias); action = action_scale * x")
-FORWARD_MIRRORED = (FORWARD + "; with mirror: action = (action + the same of obs[:, "
-                    "mirror.observation_index])[:, mirror.action_index]) / 2")
+FORWARD = (
+    "x = clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip); for each layer: "
+    "x = activation(x @ kernel + bias); action = action_scale * x"
+)
+FORWARD_MIRRORED = (
+    FORWARD + "; with mirror: action = (action + the same of obs[:, "
+    "mirror.observation_index])[:, mirror.action_index]) / 2"
+)
 DEFAULT_PLATFORMS = ("cpu",)  # the exoskeleton's embedded computer
 
 # The item folder of the TrainState inside checkpoints/<step>/: td3.checkpoint's (every seed
@@ -107,8 +118,9 @@ def _state_item(step_dir: pathlib.Path) -> Optional[pathlib.Path]:
 
 
 def _steps(checkpoints: pathlib.Path) -> list[int]:
-    return sorted(int(p.name) for p in checkpoints.iterdir()
-                  if p.is_dir() and p.name.isdigit() and _state_item(p) is not None)
+    return sorted(
+        int(p.name) for p in checkpoints.iterdir() if p.is_dir() and p.name.isdigit() and _state_item(p) is not None
+    )
 
 
 def _step_source(step_dir: pathlib.Path) -> PolicySource:
@@ -123,8 +135,7 @@ def resolve_source(path, step: Optional[int] = None) -> PolicySource:
     if not path.exists():
         raise FileNotFoundError(f"policy source {path} not found")
     if not path.is_dir():
-        raise ValueError(
-            f"policy source {path} is not a directory (a run, checkpoint or policy directory)")
+        raise ValueError(f"policy source {path} is not a directory (a run, checkpoint or policy directory)")
     if step is not None:
         for checkpoints in (path / "checkpoints", path):
             if _state_item(checkpoints / str(step)) is not None:
@@ -139,18 +150,23 @@ def resolve_source(path, step: Optional[int] = None) -> PolicySource:
     if path.name != "checkpoints" and _is_item(path / "policy"):  # a run directory
         source = PolicySource(path / "policy", "policy", None)
         steps = _steps(path / "checkpoints") if (path / "checkpoints").is_dir() else []
-        if steps and ((path / "checkpoints" / str(steps[-1])).stat().st_mtime
-                      > (path / "policy").stat().st_mtime + 1.0):
-            warnings.warn(f"{path / 'policy'} is older than checkpoint {steps[-1]} (interrupted "
-                          f"run?); exporting policy/, pass step={steps[-1]} for the checkpoint")
+        if steps and (
+            (path / "checkpoints" / str(steps[-1])).stat().st_mtime > (path / "policy").stat().st_mtime + 1.0
+        ):
+            warnings.warn(
+                f"{path / 'policy'} is older than checkpoint {steps[-1]} (interrupted "
+                f"run?); exporting policy/, pass step={steps[-1]} for the checkpoint"
+            )
         return source
     for checkpoints in (path / "checkpoints", path):
         if checkpoints.is_dir():
             steps = _steps(checkpoints)
             if steps:
                 return _step_source(checkpoints / str(steps[-1]))
-    raise ValueError(f"{path} holds no policy: expected a run directory (policy/ or "
-                     f"checkpoints/<step>/), a checkpoint directory or an export_policy directory")
+    raise ValueError(
+        f"{path} holds no policy: expected a run directory (policy/ or "
+        f"checkpoints/<step>/), a checkpoint directory or an export_policy directory"
+    )
 
 
 def _item_tree(item_dir: pathlib.Path, checkpointer) -> dict:
@@ -166,23 +182,28 @@ def read_policy_params(source: PolicySource, seed: int = 0) -> tuple[dict, dict]
         with ocp.PyTreeCheckpointer() as checkpointer:
             tree = _item_tree(source.item_dir, checkpointer)
             if source.kind == "checkpoint":  # a TrainState: read learner.actor_params only
-                wanted = {"learner": {"actor_params": tree["learner"]["actor_params"]},
-                          "normalizer": tree["normalizer"]}
+                wanted = {
+                    "learner": {"actor_params": tree["learner"]["actor_params"]},
+                    "normalizer": tree["normalizer"],
+                }
             else:
                 wanted = {"actor_params": tree["actor_params"], "normalizer": tree["normalizer"]}
             restored = checkpointer.restore(
-                source.item_dir.absolute(), args=ocp.args.PyTreeRestore(
+                source.item_dir.absolute(),
+                args=ocp.args.PyTreeRestore(
                     item=jax.tree.map(lambda m: np.zeros(m.shape, m.dtype), wanted),
-                    restore_args=jax.tree.map(
-                        lambda m: ocp.RestoreArgs(restore_type=np.ndarray), wanted),
-                    partial_restore=True))
+                    restore_args=jax.tree.map(lambda m: ocp.RestoreArgs(restore_type=np.ndarray), wanted),
+                    partial_restore=True,
+                ),
+            )
     except (KeyError, TypeError) as err:
-        raise ValueError(f"{source.item_dir} is not a TD3 policy or checkpoint: no "
-                         f"actor_params/normalizer ({type(err).__name__}: {err})") from err
+        raise ValueError(
+            f"{source.item_dir} is not a TD3 policy or checkpoint: no "
+            f"actor_params/normalizer ({type(err).__name__}: {err})"
+        ) from err
     except (OSError, ValueError) as err:
         raise ValueError(f"cannot read the orbax tree {source.item_dir}: {err}") from err
-    actor = (restored["learner"]["actor_params"] if source.kind == "checkpoint"
-             else restored["actor_params"])
+    actor = restored["learner"]["actor_params"] if source.kind == "checkpoint" else restored["actor_params"]
     normalizer = restored["normalizer"]
     if source.seeded:
         seeds = len(np.asarray(normalizer["count"]))
@@ -194,8 +215,7 @@ def read_policy_params(source: PolicySource, seed: int = 0) -> tuple[dict, dict]
     return actor, normalizer
 
 
-def find_config(item_dir: pathlib.Path,
-                config_path=None) -> tuple[pathlib.Path, dict, Optional[dict]]:
+def find_config(item_dir: pathlib.Path, config_path=None) -> tuple[pathlib.Path, dict, Optional[dict]]:
     """(path, config.json, td3_config.json or None): given, or the nearest above item_dir."""
     path: Optional[pathlib.Path]
     if config_path is not None:
@@ -203,13 +223,13 @@ def find_config(item_dir: pathlib.Path,
         if not path.is_file():
             raise FileNotFoundError(f"training config {path} not found")
     else:
-        candidates = [d / CONFIG_NAME for d in
-                      [item_dir, *item_dir.absolute().parents][:CONFIG_SEARCH_LEVELS + 1]]
+        candidates = [d / CONFIG_NAME for d in [item_dir, *item_dir.absolute().parents][: CONFIG_SEARCH_LEVELS + 1]]
         path = next((c for c in candidates if c.is_file()), None)
         if path is None:
             raise FileNotFoundError(
                 f"no {CONFIG_NAME} for {item_dir}: looked in "
-                f"{[str(c.parent) for c in candidates]}; pass the training config (--config)")
+                f"{[str(c.parent) for c in candidates]}; pass the training config (--config)"
+            )
 
     def read(p):
         try:
@@ -224,8 +244,9 @@ def find_config(item_dir: pathlib.Path,
     return path, read(path), (read(td3_path) if td3_path.is_file() and td3_path != path else None)
 
 
-def learner_config(config: Mapping[str, Any], td3_config: Optional[Mapping[str, Any]] = None
-                   ) -> tuple[td3_learner.TD3Config, dict]:
+def learner_config(
+    config: Mapping[str, Any], td3_config: Optional[Mapping[str, Any]] = None
+) -> tuple[td3_learner.TD3Config, dict]:
     """(TD3Config, env section) of a run's config.json: a TD3Config's or a TrainConfig's (sections)."""
     if td3_config is not None:
         td3 = td3_learner.TD3Config.from_dict(td3_config)
@@ -239,11 +260,9 @@ def learner_config(config: Mapping[str, Any], td3_config: Optional[Mapping[str, 
 
 # --- flattening ------------------------------------------------------------------------
 def _layer_names(params: Mapping[str, Any]) -> list[str]:
-    hidden = sorted((k for k in params if re.fullmatch(r"hidden_\d+", k)),
-                    key=lambda k: int(k.split("_")[1]))
+    hidden = sorted((k for k in params if re.fullmatch(r"hidden_\d+", k)), key=lambda k: int(k.split("_")[1]))
     if "out" not in params or set(params) != set(hidden) | {"out"}:
-        raise ValueError(
-            f"actor parameters must be hidden_<i> and out layers, got {sorted(params)}")
+        raise ValueError(f"actor parameters must be hidden_<i> and out layers, got {sorted(params)}")
     return hidden + ["out"]
 
 
@@ -258,34 +277,51 @@ class PolicyLayout(NamedTuple):
     mirror: Optional[dict]  # {"observation_index", "action_index"}: the mirrored forward pass
 
 
-def policy_layout(td3_config: td3_learner.TD3Config,
-                  env_config: Optional[Mapping[str, Any]] = None) -> PolicyLayout:
+def policy_layout(td3_config: td3_learner.TD3Config, env_config: Optional[Mapping[str, Any]] = None) -> PolicyLayout:
     """The PolicyLayout that a training config gives."""
     env_config = dict(env_config or {})
     obs_names, obs_units = constants.observation_layout(
-        int(env_config.get("observation_history", 1)), bool(env_config.get("observe_previous_action", False)))
-    mirror = ({"observation_index": list(constants.mirror_index(obs_names)),
-               "action_index": list(constants.MIRROR_ACTION_INDEX)}
-              if td3_config.mirror_actor else None)
+        int(env_config.get("observation_history", 1)), bool(env_config.get("observe_previous_action", False))
+    )
+    mirror = (
+        {
+            "observation_index": list(constants.mirror_index(obs_names)),
+            "action_index": list(constants.MIRROR_ACTION_INDEX),
+        }
+        if td3_config.mirror_actor
+        else None
+    )
     widths = [len(obs_names), *td3_config.actor_hidden, len(constants.ACTION_JOINTS)]
     names = [f"hidden_{i}" for i in range(len(td3_config.actor_hidden))] + ["out"]
     shapes: list[tuple[str, tuple[int, ...]]] = [
-        ("obs_mean", (widths[0],)), ("obs_std", (widths[0],)), ("obs_clip", (1,))]
+        ("obs_mean", (widths[0],)),
+        ("obs_std", (widths[0],)),
+        ("obs_clip", (1,)),
+    ]
     layers = []
     for i, name in enumerate(names):
         shapes += [(f"{name}/kernel", (widths[i], widths[i + 1])), (f"{name}/bias", (widths[i + 1],))]
-        layers.append({"name": name, "kernel": f"{name}/kernel", "bias": f"{name}/bias",
-                       "in": widths[i], "out": widths[i + 1],
-                       "activation": "tanh" if name == "out" else "relu"})
+        layers.append(
+            {
+                "name": name,
+                "kernel": f"{name}/kernel",
+                "bias": f"{name}/bias",
+                "in": widths[i],
+                "out": widths[i + 1],
+                "activation": "tanh" if name == "out" else "relu",
+            }
+        )
     # Network output times td3.action_scale is the env's action; with normalized_actions
     # the env multiplies that by pi/10 (env.py), so the exported action is in rad.
     action_scale = td3_config.action_scale * (
-        constants.ACTION_SCALE_RAD if env_config.get("normalized_actions", False) else 1.0)
+        constants.ACTION_SCALE_RAD if env_config.get("normalized_actions", False) else 1.0
+    )
     return PolicyLayout(shapes, layers, float(action_scale), obs_names, obs_units, mirror)
 
 
-def flatten_policy(actor_params, normalizer, td3_config: td3_learner.TD3Config,
-                   env_config: Optional[Mapping[str, Any]] = None):
+def flatten_policy(
+    actor_params, normalizer, td3_config: td3_learner.TD3Config, env_config: Optional[Mapping[str, Any]] = None
+):
     """(tensors [(name, float32 array)] in BIN_ORDER, PolicyLayout).
 
     The normaliser is reduced to what it applies (td3.networks.normalize):
@@ -301,11 +337,15 @@ def flatten_policy(actor_params, normalizer, td3_config: td3_learner.TD3Config,
     widths = [np.shape(params[n]["kernel"])[1] for n in names]
     in_size = np.shape(params[names[0]]["kernel"])[0]
     if in_size != obs_size or widths[-1] != action_size:
-        raise ValueError(f"actor maps {in_size} -> {widths[-1]}; the exoskeleton policy of this "
-                         f"config maps {obs_size} observations to {action_size} actions")
+        raise ValueError(
+            f"actor maps {in_size} -> {widths[-1]}; the exoskeleton policy of this "
+            f"config maps {obs_size} observations to {action_size} actions"
+        )
     if tuple(widths[:-1]) != tuple(td3_config.actor_hidden):
-        raise ValueError(f"actor widths {widths[:-1]} differ from the config's actor_hidden "
-                         f"{list(td3_config.actor_hidden)}: wrong config.json?")
+        raise ValueError(
+            f"actor widths {widths[:-1]} differ from the config's actor_hidden "
+            f"{list(td3_config.actor_hidden)}: wrong config.json?"
+        )
     if env_config.get("scale_observations", False) and td3_config.normalize_observations:
         raise ValueError("config has env.scale_observations and td3.normalize_observations on")
 
@@ -315,21 +355,21 @@ def flatten_policy(actor_params, normalizer, td3_config: td3_learner.TD3Config,
         state = td3_networks.NormalizerState(
             count=jnp.asarray(normalizer["count"], jnp.float32),
             mean=jnp.asarray(normalizer["mean"], jnp.float32),
-            summed_sq_dev=jnp.asarray(normalizer["summed_sq_dev"], jnp.float32))
+            summed_sq_dev=jnp.asarray(normalizer["summed_sq_dev"], jnp.float32),
+        )
         mean, std = td3_networks.mean_and_std(state)  # what td3_networks.normalize applies
         clip = td3_networks.NORMALIZED_OBS_CLIP
     elif env_config.get("scale_observations", False):
         from lehpa_mjx import env as env_lib  # only here: it loads the MuJoCo model stack
-        delta = env_lib.load_delta(env_config.get("delta", "measured"),
-                                   env_config.get("delta_file") or None)
+
+        delta = env_lib.load_delta(env_config.get("delta", "measured"), env_config.get("delta_file") or None)
         mean, std, clip = np.zeros(obs_size), env_lib.observation_scale(delta), NO_CLIP
     else:
         mean, std, clip = np.zeros(obs_size), np.ones(obs_size), NO_CLIP
     f32 = lambda x: np.ascontiguousarray(np.asarray(x, np.float32))  # noqa: E731
     tensors = [("obs_mean", f32(mean)), ("obs_std", f32(std)), ("obs_clip", f32(clip))]  # (1,)
     for name in names:
-        tensors += [(f"{name}/kernel", f32(params[name]["kernel"])),
-                    (f"{name}/bias", f32(params[name]["bias"]))]
+        tensors += [(f"{name}/kernel", f32(params[name]["kernel"])), (f"{name}/bias", f32(params[name]["bias"]))]
     for (name, value), (_, shape) in zip(tensors, layout.shapes, strict=True):
         if value.shape != shape:
             raise ValueError(f"{name} has shape {value.shape}, the config gives {shape}")
@@ -338,16 +378,16 @@ def flatten_policy(actor_params, normalizer, td3_config: td3_learner.TD3Config,
     return tensors, layout
 
 
-def _policy_fn(tensors: Mapping[str, np.ndarray], layers, action_scale: float,
-               mirror: Optional[Mapping[str, Sequence[int]]] = None):
+def _policy_fn(
+    tensors: Mapping[str, np.ndarray], layers, action_scale: float, mirror: Optional[Mapping[str, Sequence[int]]] = None
+):
     """obs (b, n_obs) -> action (b, 4) in jnp, the constants closed over (baked in)."""
     consts = {k: jnp.asarray(v) for k, v in tensors.items()}
     activations = {"relu": jax.nn.relu, "tanh": jnp.tanh, "linear": lambda x: x}
     assert set(activations) == set(policy_numpy.ACTIVATIONS)  # the numpy loader's names
 
     def mlp(obs):
-        x = jnp.clip((obs - consts["obs_mean"]) / consts["obs_std"],
-                     -consts["obs_clip"], consts["obs_clip"])
+        x = jnp.clip((obs - consts["obs_mean"]) / consts["obs_std"], -consts["obs_clip"], consts["obs_clip"])
         for layer in layers:
             x = jnp.dot(x, consts[layer["kernel"]], precision=jax.lax.Precision.HIGHEST)
             x = activations[layer["activation"]](x + consts[layer["bias"]])
@@ -359,32 +399,37 @@ def _policy_fn(tensors: Mapping[str, np.ndarray], layers, action_scale: float,
     return lambda obs: 0.5 * (mlp(obs) + mlp(obs[..., obs_index])[..., action_index])
 
 
-def serialize_jax(tensors, layout: PolicyLayout,
-                  platforms: Sequence[str] = DEFAULT_PLATFORMS) -> bytearray:
+def serialize_jax(tensors, layout: PolicyLayout, platforms: Sequence[str] = DEFAULT_PLATFORMS) -> bytearray:
     """policy.jax: `jax.export` of the jitted policy with a symbolic batch dimension b."""
-    b, = jax.export.symbolic_shape("b")
+    (b,) = jax.export.symbolic_shape("b")
     obs_size = len(layout.observation_names)
     policy = _policy_fn(tensors, layout.layers, layout.action_scale_rad, layout.mirror)
-    exported = jax.export.export(jax.jit(policy),
-                                 platforms=tuple(platforms))(
-        jax.ShapeDtypeStruct((b, obs_size), jnp.float32))
+    exported = jax.export.export(jax.jit(policy), platforms=tuple(platforms))(
+        jax.ShapeDtypeStruct((b, obs_size), jnp.float32)
+    )
     try:
         return exported.serialize()
     except ImportError as err:
-        raise ImportError(f"policy.jax needs the 'flatbuffers' package (pip install "
-                          f"flatbuffers): {err}") from err
+        raise ImportError(f"policy.jax needs the 'flatbuffers' package (pip install flatbuffers): {err}") from err
 
 
 # --- writing -------------------------------------------------------------------------------
-def build_manifest(tensors, layout: PolicyLayout, *, bin_sha256: str,
-                   jax_sha256: str, training_config, td3_config=None, source=None,
-                   platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
+def build_manifest(
+    tensors,
+    layout: PolicyLayout,
+    *,
+    bin_sha256: str,
+    jax_sha256: str,
+    training_config,
+    td3_config=None,
+    source=None,
+    platforms: Sequence[str] = DEFAULT_PLATFORMS,
+) -> dict:
     """policy.json: everything a reader needs besides the numbers in policy.bin; its last
     field, field_sha256, hashes every other one (policy_numpy.check_field_hashes)."""
     entries, offset = [], 0
     for name, value in tensors:
-        entries.append({"name": name, "shape": list(value.shape), "offset": offset,
-                        "size": int(value.size)})
+        entries.append({"name": name, "shape": list(value.shape), "offset": offset, "size": int(value.size)})
         offset += int(value.size)
     manifest = {
         "format": "lehpa_mjx.policy",
@@ -405,11 +450,12 @@ def build_manifest(tensors, layout: PolicyLayout, *, bin_sha256: str,
         "action_size": len(constants.ACTION_JOINTS),
         "action_scale": layout.action_scale_rad,
         "action_unit": "rad",
-        "action_meaning": ("joint angle increment; joint target = increment + current exo "
-                           "joint angle (SPEC section 5), one action per 40 ms (25 Hz)"),
+        "action_meaning": (
+            "joint angle increment; joint target = increment + current exo "
+            "joint angle (SPEC section 5), one action per 40 ms (25 Hz)"
+        ),
         "action_joints": list(constants.ACTION_JOINTS),
-        "observations": [{"name": n, "unit": u} for n, u in
-                         zip(layout.observation_names, layout.observation_units)],
+        "observations": [{"name": n, "unit": u} for n, u in zip(layout.observation_names, layout.observation_units)],
         "policy_dt_s": constants.POLICY_DT_S,
         "jax_file": JAX_NAME,
         "jax_sha256": jax_sha256,
@@ -419,8 +465,7 @@ def build_manifest(tensors, layout: PolicyLayout, *, bin_sha256: str,
         "td3_config": td3_config,
         "source": source,
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "versions": {"jax": jax.__version__, "numpy": np.__version__,
-                     "python": platform.python_version()},
+        "versions": {"jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()},
     }
     if layout.mirror is not None:  # absent: no mirror, as in format_version 2
         manifest["mirror"] = dict(layout.mirror)
@@ -428,19 +473,25 @@ def build_manifest(tensors, layout: PolicyLayout, *, bin_sha256: str,
     return manifest
 
 
-def export_params(out_dir, actor_params, normalizer, td3_config: td3_learner.TD3Config, *,
-                  training_config: Optional[Mapping[str, Any]] = None,
-                  env_config: Optional[Mapping[str, Any]] = None, td3_config_json=None,
-                  source: Optional[Mapping[str, Any]] = None,
-                  platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
+def export_params(
+    out_dir,
+    actor_params,
+    normalizer,
+    td3_config: td3_learner.TD3Config,
+    *,
+    training_config: Optional[Mapping[str, Any]] = None,
+    env_config: Optional[Mapping[str, Any]] = None,
+    td3_config_json=None,
+    source: Optional[Mapping[str, Any]] = None,
+    platforms: Sequence[str] = DEFAULT_PLATFORMS,
+) -> dict:
     """Writes policy.bin, policy.jax and policy.json of in-memory parameters; returns the manifest.
 
     `normalizer`: a td3 NormalizerState or a dict with count, mean, summed_sq_dev.
     `training_config` defaults to `td3_config.to_dict()`.
     """
     if isinstance(normalizer, td3_networks.NormalizerState):
-        normalizer = {"count": normalizer.count, "mean": normalizer.mean,
-                      "summed_sq_dev": normalizer.summed_sq_dev}
+        normalizer = {"count": normalizer.count, "mean": normalizer.mean, "summed_sq_dev": normalizer.summed_sq_dev}
     tensors, layout = flatten_policy(actor_params, normalizer, td3_config, env_config)
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -448,27 +499,51 @@ def export_params(out_dir, actor_params, normalizer, td3_config: td3_learner.TD3
     flat.tofile(out_dir / BIN_NAME)
     (out_dir / JAX_NAME).write_bytes(serialize_jax(dict(tensors), layout, platforms))
     manifest = build_manifest(
-        tensors, layout, bin_sha256=sha256_file(out_dir / BIN_NAME),
+        tensors,
+        layout,
+        bin_sha256=sha256_file(out_dir / BIN_NAME),
         jax_sha256=sha256_file(out_dir / JAX_NAME),
-        training_config=dict(training_config) if training_config is not None
-        else td3_config.to_dict(), td3_config=td3_config_json, source=source, platforms=platforms)
+        training_config=dict(training_config) if training_config is not None else td3_config.to_dict(),
+        td3_config=td3_config_json,
+        source=source,
+        platforms=platforms,
+    )
     (out_dir / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest
 
 
-def export(source, out_dir, *, step: Optional[int] = None, seed: int = 0, config_path=None,
-           platforms: Sequence[str] = DEFAULT_PLATFORMS) -> dict:
+def export(
+    source,
+    out_dir,
+    *,
+    step: Optional[int] = None,
+    seed: int = 0,
+    config_path=None,
+    platforms: Sequence[str] = DEFAULT_PLATFORMS,
+) -> dict:
     """Exports the policy of a run, checkpoint or policy directory; returns the manifest."""
     src = resolve_source(source, step)
     config_file, config, td3_json = find_config(src.item_dir, config_path)
     td3_config, env_config = learner_config(config, td3_json)
     actor_params, normalizer = read_policy_params(src, seed)
     return export_params(
-        out_dir, actor_params, normalizer, td3_config, training_config=config,
-        env_config=env_config, td3_config_json=td3_json, platforms=platforms,
-        source={"path": str(pathlib.Path(source).absolute()), "item": str(src.item_dir.absolute()),
-                "kind": src.kind, "step": src.step, "seed": seed if src.seeded else None,
-                "config": str(config_file.absolute())})
+        out_dir,
+        actor_params,
+        normalizer,
+        td3_config,
+        training_config=config,
+        env_config=env_config,
+        td3_config_json=td3_json,
+        platforms=platforms,
+        source={
+            "path": str(pathlib.Path(source).absolute()),
+            "item": str(src.item_dir.absolute()),
+            "kind": src.kind,
+            "step": src.step,
+            "seed": seed if src.seeded else None,
+            "config": str(config_file.absolute()),
+        },
+    )
 
 
 # --- reading policy.jax ------------------------------------------------------------------------
@@ -476,8 +551,14 @@ class JaxPolicy:
     """`policy(obs) -> action` of policy.jax, or of policy.bin where this jax cannot read
     policy.jax (load_jax); (25,) or (n, 25) float32."""
 
-    def __init__(self, call, observation_size: int, device: jax.Device, source: pathlib.Path,
-                 exported: Optional[jax.export.Exported] = None):
+    def __init__(
+        self,
+        call,
+        observation_size: int,
+        device: jax.Device,
+        source: pathlib.Path,
+        exported: Optional[jax.export.Exported] = None,
+    ):
         self.call = call  # jitted (b, 25) -> (b, 4)
         self.observation_size = observation_size
         self.device = device
@@ -487,8 +568,9 @@ class JaxPolicy:
     def __call__(self, obs) -> jax.Array:
         x = np.asarray(obs, np.float32)
         if x.ndim not in (1, 2) or x.shape[-1] != self.observation_size:
-            raise ValueError(f"obs must be ({self.observation_size},) or "
-                             f"(n, {self.observation_size}), got shape {x.shape}")
+            raise ValueError(
+                f"obs must be ({self.observation_size},) or (n, {self.observation_size}), got shape {x.shape}"
+            )
         x = jax.device_put(x if x.ndim == 2 else x[None], self.device)
         out = self.call(x)
         return out if np.ndim(obs) == 2 else out[0]
@@ -501,8 +583,9 @@ def _device_for(platforms: Sequence[str]) -> jax.Device:
             return jax.devices(name)[0]
         except RuntimeError:
             continue
-    raise RuntimeError(f"policy.jax was exported for {list(platforms)}; no such device here "
-                       f"(re-export with --platform)")
+    raise RuntimeError(
+        f"policy.jax was exported for {list(platforms)}; no such device here (re-export with --platform)"
+    )
 
 
 def _first_line(err: BaseException) -> str:
@@ -523,25 +606,31 @@ def load_jax(directory, fallback: bool = True) -> JaxPolicy:
         raise FileNotFoundError(f"{path} not found (named by {directory / MANIFEST_NAME})")
     actual = sha256_file(path)
     if actual != manifest["jax_sha256"]:
-        raise PolicyFileError(f"{path} fails its integrity check (truncated or altered?): SHA-256 "
-                              f"is {actual}, {directory / MANIFEST_NAME} expects "
-                              f"{manifest['jax_sha256']}")
+        raise PolicyFileError(
+            f"{path} fails its integrity check (truncated or altered?): SHA-256 "
+            f"is {actual}, {directory / MANIFEST_NAME} expects "
+            f"{manifest['jax_sha256']}"
+        )
     device = _device_for(manifest["jax_platforms"])
     try:
         exported = jax.export.deserialize(bytearray(path.read_bytes()))
         exported.mlir_module()  # reads the StableHLO: a newer jax's fails here, not mid-rollout
     except Exception as err:  # noqa: BLE001 (any reason this jax cannot read it)
-        message = (f"{path} (jax {manifest['versions'].get('jax')}) cannot be read by jax "
-                   f"{jax.__version__}: {_first_line(err)}")
+        message = (
+            f"{path} (jax {manifest['versions'].get('jax')}) cannot be read by jax "
+            f"{jax.__version__}: {_first_line(err)}"
+        )
         if not fallback:
             raise PolicyFileError(message) from err
         bin_path = directory / manifest["bin_file"]
-        print(f"warning: {message}; running {bin_path} instead (the same policy, from its flat "
-              f"parameters)", file=sys.stderr, flush=True)
+        print(
+            f"warning: {message}; running {bin_path} instead (the same policy, from its flat parameters)",
+            file=sys.stderr,
+            flush=True,
+        )
         fn, _ = load_jnp(directory)
         return JaxPolicy(jax.jit(fn), manifest["observation_size"], device, bin_path)
-    return JaxPolicy(jax.jit(exported.call), exported.in_avals[0].shape[-1], device, path,
-                     exported)
+    return JaxPolicy(jax.jit(exported.call), exported.in_avals[0].shape[-1], device, path, exported)
 
 
 def load_jnp(directory):
@@ -549,8 +638,7 @@ def load_jnp(directory):
     run inside a jitted, vmapped rollout on any backend (policy.jax is CPU-only)."""
     manifest = policy_numpy.read_manifest(directory)
     tensors = policy_numpy.load_tensors(directory, manifest)
-    return _policy_fn(tensors, manifest["layers"], float(manifest["action_scale"]),
-                      manifest.get("mirror")), manifest
+    return _policy_fn(tensors, manifest["layers"], float(manifest["action_scale"]), manifest.get("mirror")), manifest
 
 
 def _first_difference(a, b, where: str):
@@ -587,38 +675,51 @@ def rehash(directory) -> dict:
         raise PolicyFileError(f"{path} is not valid JSON: {err}") from err
     known_versions = (*policy_numpy.UNHASHED_FORMAT_VERSIONS, *policy_numpy.SUPPORTED_FORMAT_VERSIONS)
     if not isinstance(old, dict) or old.get("format_version") not in known_versions:
-        raise PolicyFileError(f"{path}: not a lehpa_mjx policy manifest of format_version "
-                              f"{list(known_versions)}")
+        raise PolicyFileError(f"{path}: not a lehpa_mjx policy manifest of format_version {list(known_versions)}")
     if policy_numpy.HASH_FIELD in old:
         policy_numpy.check_field_hashes(old, path)
     files = {}
     for field, name_field in (("sha256", "bin_file"), ("jax_sha256", "jax_file")):
         file = directory / str(old.get(name_field))
         if not file.is_file() or sha256_file(file) != old.get(field):
-            raise PolicyFileError(f"{file} is missing or fails its {field} in {path}: "
-                                  f"not rehashing; re-export the policy from its run")
+            raise PolicyFileError(
+                f"{file} is missing or fails its {field} in {path}: not rehashing; re-export the policy from its run"
+            )
         files[field] = file
     if not isinstance(old.get("training_config"), dict):
-        raise PolicyFileError(f"{path}: field 'training_config' is missing: the files alone do "
-                              f"not give the layers and action scale; re-export the policy")
+        raise PolicyFileError(
+            f"{path}: field 'training_config' is missing: the files alone do "
+            f"not give the layers and action scale; re-export the policy"
+        )
     td3_config, env_config = learner_config(old["training_config"], old.get("td3_config"))
     layout = policy_layout(td3_config, env_config)
     shapes = layout.shapes
     flat = np.fromfile(files["sha256"], dtype=policy_numpy.DTYPE)
     sizes = [math.prod(shape) for _, shape in shapes]
     if flat.size != sum(sizes):
-        raise PolicyFileError(f"{files['sha256']} holds {flat.size} float32 values; the training "
-                              f"config's actor gives {sum(sizes)}: not rehashing")
+        raise PolicyFileError(
+            f"{files['sha256']} holds {flat.size} float32 values; the training "
+            f"config's actor gives {sum(sizes)}: not rehashing"
+        )
     offsets = np.cumsum([0, *sizes])
-    tensors = [(name, flat[a:b].reshape(shape))
-               for (name, shape), a, b in zip(shapes, offsets[:-1], offsets[1:])]
-    new = build_manifest(tensors, layout, bin_sha256=old["sha256"],
-                         jax_sha256=old["jax_sha256"], training_config=old["training_config"],
-                         td3_config=old.get("td3_config"), source=old.get("source"),
-                         platforms=old.get("jax_platforms", DEFAULT_PLATFORMS))
-    new.update(created_utc=old.get("created_utc"), versions=old.get("versions"),
-               format_version=old["format_version"] if old["format_version"] in
-               policy_numpy.SUPPORTED_FORMAT_VERSIONS else FORMAT_VERSION)
+    tensors = [(name, flat[a:b].reshape(shape)) for (name, shape), a, b in zip(shapes, offsets[:-1], offsets[1:])]
+    new = build_manifest(
+        tensors,
+        layout,
+        bin_sha256=old["sha256"],
+        jax_sha256=old["jax_sha256"],
+        training_config=old["training_config"],
+        td3_config=old.get("td3_config"),
+        source=old.get("source"),
+        platforms=old.get("jax_platforms", DEFAULT_PLATFORMS),
+    )
+    new.update(
+        created_utc=old.get("created_utc"),
+        versions=old.get("versions"),
+        format_version=old["format_version"]
+        if old["format_version"] in policy_numpy.SUPPORTED_FORMAT_VERSIONS
+        else FORMAT_VERSION,
+    )
     for field in sorted(set(old) | set(new)):
         if field in ("format_version", policy_numpy.HASH_FIELD):
             continue
@@ -626,7 +727,8 @@ def rehash(directory) -> dict:
             where, was, given = _first_difference(old.get(field), new.get(field), field)
             raise PolicyFileError(
                 f"{path}: field {where!r} is {json.dumps(was)[:80]}, policy.bin and the training "
-                f"config give {json.dumps(given)[:80]}: not rehashing")
+                f"config give {json.dumps(given)[:80]}: not rehashing"
+            )
     new[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(new)
     policy_numpy.validate_manifest(new, path)
     tmp = path.with_name(path.name + ".tmp")
@@ -661,9 +763,14 @@ def _timings_us(fn, inputs, warmup: int) -> dict:
         start = time.perf_counter_ns()
         fn(x)
         times[i] = (time.perf_counter_ns() - start) * 1e-3
-    return {"median_us": float(np.median(times)), "p99_us": float(np.percentile(times, 99)),
-            "mean_us": float(np.mean(times)), "min_us": float(np.min(times)),
-            "max_us": float(np.max(times)), "n": len(inputs)}
+    return {
+        "median_us": float(np.median(times)),
+        "p99_us": float(np.percentile(times, 99)),
+        "mean_us": float(np.mean(times)),
+        "min_us": float(np.min(times)),
+        "max_us": float(np.max(times)),
+        "n": len(inputs),
+    }
 
 
 def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
@@ -680,11 +787,9 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
     flat = load_flat(directory)
     jax_policy = load_jax(directory)
     rng = np.random.default_rng(0)
-    obs = (flat.obs_mean + flat.obs_std * rng.standard_normal((n, flat.observation_size))
-           ).astype(np.float32)
+    obs = (flat.obs_mean + flat.obs_std * rng.standard_normal((n, flat.observation_size))).astype(np.float32)
     if "cpu" not in flat.manifest["jax_platforms"]:
-        raise ValueError(f"{directory / JAX_NAME} is not exported for the CPU "
-                         f"({flat.manifest['jax_platforms']})")
+        raise ValueError(f"{directory / JAX_NAME} is not exported for the CPU ({flat.manifest['jax_platforms']})")
     call = jax_policy.call
     numpy_us = _timings_us(flat, list(obs), warmup)
     with jax.default_device(jax.devices("cpu")[0]):
@@ -707,16 +812,16 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
         "jax_source": jax_policy.source.name,
         "numpy_matches_jax_1e-6": ok,
         "budget_us": constants.POLICY_DT_S * 1e6,
-        "versions": {"jax": jax.__version__, "numpy": np.__version__,
-                     "python": platform.python_version()},
-        "method": ("single observation per call, perf_counter_ns around each call, "
-                   f"{warmup} warm-up calls first; jax: jax.jit(Exported.call) on a (1, 25) "
-                   "numpy array, .block_until_ready(), CPU backend"),
+        "versions": {"jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()},
+        "method": (
+            "single observation per call, perf_counter_ns around each call, "
+            f"{warmup} warm-up calls first; jax: jax.jit(Exported.call) on a (1, 25) "
+            "numpy array, .block_until_ready(), CPU backend"
+        ),
     }
 
 
-def write_latency_result(result: Mapping[str, Any],
-                         results_dir=constants.RUNS_DIR / "export_bench") -> pathlib.Path:
+def write_latency_result(result: Mapping[str, Any], results_dir=constants.RUNS_DIR / "export_bench") -> pathlib.Path:
     """experiments/results/export_latency_<cpu>.json."""
     results_dir = pathlib.Path(results_dir)
     results_dir.mkdir(parents=True, exist_ok=True)
@@ -728,41 +833,65 @@ def write_latency_result(result: Mapping[str, Any],
 # --- command line ------------------------------------------------------------------------
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m lehpa_mjx.export", description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("source", nargs="?", type=pathlib.Path,
-                        help="run, checkpoints, checkpoints/<step> or policy directory")
+        prog="python -m lehpa_mjx.export",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "source", nargs="?", type=pathlib.Path, help="run, checkpoints, checkpoints/<step> or policy directory"
+    )
     parser.add_argument("--out", type=pathlib.Path, help="directory for policy.bin/.json/.jax")
     parser.add_argument("--step", type=int, help="export checkpoints/<step> of a run directory")
     parser.add_argument("--seed", type=int, default=0, help="the seed of a checkpoint of several (default 0)")
     parser.add_argument("--config", type=pathlib.Path, help="training config.json (default: found)")
-    parser.add_argument("--platform", action="append", dest="platforms",
-                        help="policy.jax platform (repeatable; default cpu)")
-    parser.add_argument("--rehash", type=pathlib.Path, nargs="+", metavar="DIR",
-                        help="add field_sha256 to exports written before format_version 2 "
-                             "(checked against their policy.bin and training config)")
-    parser.add_argument("--bench", type=pathlib.Path, metavar="DIR",
-                        help="time single-observation inference of an exported DIR")
+    parser.add_argument(
+        "--platform", action="append", dest="platforms", help="policy.jax platform (repeatable; default cpu)"
+    )
+    parser.add_argument(
+        "--rehash",
+        type=pathlib.Path,
+        nargs="+",
+        metavar="DIR",
+        help="add field_sha256 to exports written before format_version 2 "
+        "(checked against their policy.bin and training config)",
+    )
+    parser.add_argument(
+        "--bench", type=pathlib.Path, metavar="DIR", help="time single-observation inference of an exported DIR"
+    )
     parser.add_argument("--n", type=int, default=2000, help="timed calls per loader (--bench)")
-    parser.add_argument("--results-dir", type=pathlib.Path, default=constants.RUNS_DIR / "export_bench",
-                        help="where --bench writes export_latency_<cpu>.json (default runs/export_bench)")
+    parser.add_argument(
+        "--results-dir",
+        type=pathlib.Path,
+        default=constants.RUNS_DIR / "export_bench",
+        help="where --bench writes export_latency_<cpu>.json (default runs/export_bench)",
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     if args.source is None and args.bench is None and args.rehash is None:
         parser.error("give SOURCE --out DIR to export, --rehash DIR or --bench DIR")
     for directory in args.rehash or ():
         manifest = rehash(directory)
-        print(f"rehashed {directory / MANIFEST_NAME}: {len(manifest[policy_numpy.HASH_FIELD])} "
-              f"fields hashed; {BIN_NAME} and {JAX_NAME} unchanged")
+        print(
+            f"rehashed {directory / MANIFEST_NAME}: {len(manifest[policy_numpy.HASH_FIELD])} "
+            f"fields hashed; {BIN_NAME} and {JAX_NAME} unchanged"
+        )
     if args.source is not None:
         if args.out is None:
             parser.error("SOURCE needs --out DIR")
-        manifest = export(args.source, args.out, step=args.step, seed=args.seed, config_path=args.config,
-                          platforms=tuple(args.platforms or DEFAULT_PLATFORMS))
+        manifest = export(
+            args.source,
+            args.out,
+            step=args.step,
+            seed=args.seed,
+            config_path=args.config,
+            platforms=tuple(args.platforms or DEFAULT_PLATFORMS),
+        )
         src = manifest["source"]
-        print(f"exported {src['kind']} {src['item']} -> {args.out}/ ({BIN_NAME}: "
-              f"{manifest['num_elements']} float32, sha256 {manifest['sha256'][:16]}..; "
-              f"{MANIFEST_NAME}; {JAX_NAME})")
+        print(
+            f"exported {src['kind']} {src['item']} -> {args.out}/ ({BIN_NAME}: "
+            f"{manifest['num_elements']} float32, sha256 {manifest['sha256'][:16]}..; "
+            f"{MANIFEST_NAME}; {JAX_NAME})"
+        )
     if args.bench is not None:
         result = bench_latency(args.bench, n=args.n)
         path = write_latency_result(result, args.results_dir)

@@ -72,8 +72,7 @@ def sha256_file(path) -> str:
 
 def field_sha256(value) -> str:
     """Hex SHA-256 of a manifest field's canonical JSON (sorted keys, no spaces, ASCII)."""
-    text = json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
-                      allow_nan=False)
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
     return hashlib.sha256(text.encode("ascii")).hexdigest()
 
 
@@ -86,19 +85,25 @@ def check_field_hashes(manifest: dict, path) -> None:
     """PolicyFileError naming the first field added, removed or changed since export."""
     recorded = manifest.get(HASH_FIELD)
     if not isinstance(recorded, dict):
-        raise PolicyFileError(f"{path}: field {HASH_FIELD!r} is missing or not an object: "
-                              f"cannot verify the manifest; re-export the policy")
+        raise PolicyFileError(
+            f"{path}: field {HASH_FIELD!r} is missing or not an object: "
+            f"cannot verify the manifest; re-export the policy"
+        )
     actual = field_hashes(manifest)
     for name in sorted(set(recorded) - set(actual)):
-        raise PolicyFileError(f"{path}: field {name!r} was removed after export "
-                              f"({HASH_FIELD} lists it); re-export the policy")
+        raise PolicyFileError(
+            f"{path}: field {name!r} was removed after export ({HASH_FIELD} lists it); re-export the policy"
+        )
     for name in sorted(set(actual) - set(recorded)):
-        raise PolicyFileError(f"{path}: field {name!r} was added after export "
-                              f"(not in {HASH_FIELD}); re-export the policy")
+        raise PolicyFileError(
+            f"{path}: field {name!r} was added after export (not in {HASH_FIELD}); re-export the policy"
+        )
     for name in sorted(actual):
         if actual[name] != recorded[name]:
-            raise PolicyFileError(f"{path}: field {name!r} was changed after export (its SHA-256 "
-                                  f"differs from {HASH_FIELD}); re-export the policy")
+            raise PolicyFileError(
+                f"{path}: field {name!r} was changed after export (its SHA-256 "
+                f"differs from {HASH_FIELD}); re-export the policy"
+            )
 
 
 def read_manifest(directory) -> dict:
@@ -120,11 +125,12 @@ def read_manifest(directory) -> dict:
         raise PolicyFileError(
             f"{path}: format_version {version} has no {HASH_FIELD}; run `python -m "
             f"lehpa_mjx.export --rehash {directory}` to check it against its training config "
-            f"and add the hashes, or re-export the policy")
+            f"and add the hashes, or re-export the policy"
+        )
     if version not in SUPPORTED_FORMAT_VERSIONS:
         raise PolicyFileError(
-            f"{path}: unknown format_version {version!r}; this loader reads "
-            f"{list(SUPPORTED_FORMAT_VERSIONS)}")
+            f"{path}: unknown format_version {version!r}; this loader reads {list(SUPPORTED_FORMAT_VERSIONS)}"
+        )
     check_field_hashes(manifest, path)
     validate_manifest(manifest, path)
     return manifest
@@ -140,8 +146,7 @@ def _is_int(v) -> TypeGuard[int]:
 
 
 def _is_number(v) -> bool:
-    return (isinstance(v, (int, float)) and not isinstance(v, bool)
-            and math.isfinite(float(v)))
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
 def _is_str_list(v) -> bool:
@@ -172,9 +177,12 @@ _FIELDS = {  # field: (check, what a valid value is); cross-field checks in vali
     "kernel_layout": (lambda v: isinstance(v, str), "a string"),
     "tensors": (lambda v: isinstance(v, list) and len(v) > 0, "a non-empty list"),
     "forward": (lambda v: isinstance(v, str), "a string"),
-    "normalizer": (lambda v: isinstance(v, dict) and set(v) == {"mean", "std", "clip"}
-                   and all(isinstance(x, str) for x in v.values()),
-                   "an object naming the tensors mean, std and clip"),
+    "normalizer": (
+        lambda v: (
+            isinstance(v, dict) and set(v) == {"mean", "std", "clip"} and all(isinstance(x, str) for x in v.values())
+        ),
+        "an object naming the tensors mean, std and clip",
+    ),
     "layers": (lambda v: isinstance(v, list) and len(v) > 0, "a non-empty list"),
     "activations": (_is_str_list, "a list of strings"),
     "observation_size": (lambda v: _is_int(v) and v > 0, "an int > 0"),
@@ -183,10 +191,16 @@ _FIELDS = {  # field: (check, what a valid value is); cross-field checks in vali
     "action_unit": (lambda v: v == "rad", "'rad'"),
     "action_meaning": (lambda v: isinstance(v, str), "a string"),
     "action_joints": (_is_str_list, "a list of joint names"),
-    "observations": (lambda v: isinstance(v, list) and all(
-        isinstance(o, dict) and set(o) == {"name", "unit"}
-        and all(isinstance(x, str) for x in o.values()) for o in v),
-        "a list of {name, unit} objects"),
+    "observations": (
+        lambda v: (
+            isinstance(v, list)
+            and all(
+                isinstance(o, dict) and set(o) == {"name", "unit"} and all(isinstance(x, str) for x in o.values())
+                for o in v
+            )
+        ),
+        "a list of {name, unit} objects",
+    ),
     "policy_dt_s": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
     "jax_file": (_is_file_name, "a file name beside policy.json"),
     "jax_sha256": (_is_hex64, "64 lower-case hex digits"),
@@ -206,16 +220,21 @@ _OPTIONAL_FIELDS = {"mirror": 3}  # field: the first format_version that has it
 
 def is_self_inverse_permutation(index, size: int) -> bool:
     """index is a list of ints that permutes range(size) and undoes itself (a mirror map)."""
-    return (isinstance(index, list) and all(_is_int(i) for i in index)
-            and sorted(index) == list(range(size)) and [index[i] for i in index] == list(range(size)))
+    return (
+        isinstance(index, list)
+        and all(_is_int(i) for i in index)
+        and sorted(index) == list(range(size))
+        and [index[i] for i in index] == list(range(size))
+    )
 
 
 def validate_manifest(manifest: dict, path=MANIFEST_NAME) -> None:
     """PolicyFileError naming the field of the first value of the wrong type, shape or name."""
     version = manifest.get("format_version")
     for name in manifest:
-        if name not in _FIELDS and not (name in _OPTIONAL_FIELDS and _is_int(version)
-                                        and version >= _OPTIONAL_FIELDS[name]):
+        if name not in _FIELDS and not (
+            name in _OPTIONAL_FIELDS and _is_int(version) and version >= _OPTIONAL_FIELDS[name]
+        ):
             _fail(path, name, f"is unknown to format_version {version}")
     for name, (check, valid) in _FIELDS.items():
         if name not in manifest:
@@ -232,62 +251,82 @@ def validate_manifest(manifest: dict, path=MANIFEST_NAME) -> None:
         if not (isinstance(t["shape"], list) and all(_is_int(s) and s > 0 for s in t["shape"])):
             _fail(path, f"{where}.shape", f"must be a list of ints > 0, got {t['shape']!r}")
         if not (_is_int(t["size"]) and t["size"] == math.prod(t["shape"])):
-            _fail(path, f"{where}.size", f"must be the product of shape {t['shape']}, "
-                  f"got {t['size']!r}")
+            _fail(path, f"{where}.size", f"must be the product of shape {t['shape']}, got {t['size']!r}")
         if t["offset"] != end:  # packed in order, no gaps or overlaps
-            _fail(path, f"{where}.offset", f"must be {end} (after the tensors before it), "
-                  f"got {t['offset']!r}")
+            _fail(path, f"{where}.offset", f"must be {end} (after the tensors before it), got {t['offset']!r}")
         shapes[t["name"]] = tuple(t["shape"])
         end += t["size"]
     if end != manifest["num_elements"]:
-        _fail(path, "num_elements", f"must be {end} (the tensors' sizes), "
-              f"got {manifest['num_elements']}")
+        _fail(path, "num_elements", f"must be {end} (the tensors' sizes), got {manifest['num_elements']}")
     n_obs, n_act = manifest["observation_size"], manifest["action_size"]
     if len(manifest["observations"]) != n_obs:
-        _fail(path, "observations", f"must list observation_size = {n_obs} observations, "
-              f"got {len(manifest['observations'])}")
+        _fail(
+            path,
+            "observations",
+            f"must list observation_size = {n_obs} observations, got {len(manifest['observations'])}",
+        )
     if len(manifest["action_joints"]) != n_act:
-        _fail(path, "action_joints", f"must list action_size = {n_act} joints, "
-              f"got {len(manifest['action_joints'])}")
+        _fail(path, "action_joints", f"must list action_size = {n_act} joints, got {len(manifest['action_joints'])}")
     expected: dict[str, tuple[int, ...]] = {"mean": (n_obs,), "std": (n_obs,), "clip": (1,)}
     for key, shape in expected.items():
         tensor = manifest["normalizer"][key]
         if shapes.get(tensor) != shape:
-            _fail(path, f"normalizer.{key}", f"names tensor {tensor!r} of shape "
-                  f"{list(shapes[tensor]) if tensor in shapes else 'none (no such tensor)'}; "
-                  f"expected {list(shape)}")
+            _fail(
+                path,
+                f"normalizer.{key}",
+                f"names tensor {tensor!r} of shape "
+                f"{list(shapes[tensor]) if tensor in shapes else 'none (no such tensor)'}; "
+                f"expected {list(shape)}",
+            )
     width = n_obs
     for i, layer in enumerate(manifest["layers"]):
         where = f"layers[{i}]"
-        if not (isinstance(layer, dict)
-                and set(layer) == {"name", "kernel", "bias", "in", "out", "activation"}):
+        if not (isinstance(layer, dict) and set(layer) == {"name", "kernel", "bias", "in", "out", "activation"}):
             _fail(path, where, "must be an object with name, kernel, bias, in, out and activation")
         if layer["activation"] not in ACTIVATIONS:
-            _fail(path, f"{where}.activation", f"is an unknown activation "
-                  f"{layer['activation']!r}; known: {sorted(ACTIVATIONS)}")
+            _fail(
+                path,
+                f"{where}.activation",
+                f"is an unknown activation {layer['activation']!r}; known: {sorted(ACTIVATIONS)}",
+            )
         if layer["in"] != width or not (_is_int(layer["out"]) and layer["out"] > 0):
-            _fail(path, where, f"maps {layer['in']!r} -> {layer['out']!r}; its input must be "
-                  f"{width} (the {'observation' if i == 0 else 'previous layer'} size)")
+            _fail(
+                path,
+                where,
+                f"maps {layer['in']!r} -> {layer['out']!r}; its input must be "
+                f"{width} (the {'observation' if i == 0 else 'previous layer'} size)",
+            )
         for key, shape in (("kernel", (layer["in"], layer["out"])), ("bias", (layer["out"],))):
             tensor = layer[key]
             if shapes.get(tensor) != shape:
-                _fail(path, f"{where}.{key}", f"names tensor {tensor!r} of shape "
-                      f"{list(shapes[tensor]) if tensor in shapes else 'none (no such tensor)'}; "
-                      f"expected {list(shape)} (in, out)")
+                _fail(
+                    path,
+                    f"{where}.{key}",
+                    f"names tensor {tensor!r} of shape "
+                    f"{list(shapes[tensor]) if tensor in shapes else 'none (no such tensor)'}; "
+                    f"expected {list(shape)} (in, out)",
+                )
         width = layer["out"]
     if width != n_act:
         _fail(path, "layers", f"must end in action_size = {n_act} outputs, got {width}")
     if manifest["activations"] != [layer["activation"] for layer in manifest["layers"]]:
-        _fail(path, "activations", f"{manifest['activations']} differ from the layers' "
-              f"{[layer['activation'] for layer in manifest['layers']]}")
+        _fail(
+            path,
+            "activations",
+            f"{manifest['activations']} differ from the layers' "
+            f"{[layer['activation'] for layer in manifest['layers']]}",
+        )
     if "mirror" in manifest:
         mirror = manifest["mirror"]
         if not (isinstance(mirror, dict) and set(mirror) == {"observation_index", "action_index"}):
             _fail(path, "mirror", "must be an object with observation_index and action_index")
         for key, size in (("observation_index", n_obs), ("action_index", n_act)):
             if not is_self_inverse_permutation(mirror[key], size):
-                _fail(path, f"mirror.{key}", f"must be a self-inverse permutation of "
-                      f"range({size}), got {json.dumps(mirror[key])[:80]}")
+                _fail(
+                    path,
+                    f"mirror.{key}",
+                    f"must be a self-inverse permutation of range({size}), got {json.dumps(mirror[key])[:80]}",
+                )
 
 
 # --- loading ---------------------------------------------------------------------------
@@ -303,15 +342,17 @@ def load_tensors(directory, manifest=None) -> dict:
     if actual != expected:
         raise PolicyFileError(
             f"{path} fails its integrity check (truncated or altered?): SHA-256 is {actual}, "
-            f"{directory / MANIFEST_NAME} expects {expected}")
+            f"{directory / MANIFEST_NAME} expects {expected}"
+        )
     flat = np.fromfile(path, dtype=DTYPE)
     if flat.size != manifest["num_elements"]:
-        raise PolicyFileError(
-            f"{path} holds {flat.size} float32 values, the manifest says "
-            f"{manifest['num_elements']}")
-    return {t["name"]: np.ascontiguousarray(
-                flat[t["offset"]:t["offset"] + t["size"]].reshape(t["shape"]), dtype=np.float32)
-            for t in manifest["tensors"]}
+        raise PolicyFileError(f"{path} holds {flat.size} float32 values, the manifest says {manifest['num_elements']}")
+    return {
+        t["name"]: np.ascontiguousarray(
+            flat[t["offset"] : t["offset"] + t["size"]].reshape(t["shape"]), dtype=np.float32
+        )
+        for t in manifest["tensors"]
+    }
 
 
 class FlatPolicy:
@@ -323,15 +364,22 @@ class FlatPolicy:
         self.obs_mean = tensors[norm["mean"]]  # (25,)
         self.obs_std = tensors[norm["std"]]  # (25,)
         self.obs_clip = np.float32(tensors[norm["clip"]].reshape(()))
-        self.layers = [(tensors[layer["kernel"]], tensors[layer["bias"]],  # (in, out), (out,)
-                        ACTIVATIONS[layer["activation"]]) for layer in manifest["layers"]]
+        self.layers = [
+            (
+                tensors[layer["kernel"]],
+                tensors[layer["bias"]],  # (in, out), (out,)
+                ACTIVATIONS[layer["activation"]],
+            )
+            for layer in manifest["layers"]
+        ]
         self.action_scale = np.float32(manifest["action_scale"])
         self.observation_names = tuple(o["name"] for o in manifest["observations"])
         self.action_joints = tuple(manifest["action_joints"])
         self.observation_size = self.obs_mean.shape[0]
         mirror = manifest.get("mirror")
-        self.mirror = None if mirror is None else (
-            np.asarray(mirror["observation_index"]), np.asarray(mirror["action_index"]))
+        self.mirror = (
+            None if mirror is None else (np.asarray(mirror["observation_index"]), np.asarray(mirror["action_index"]))
+        )
         self.manifest = manifest
 
     def __call__(self, obs) -> np.ndarray:
@@ -339,8 +387,8 @@ class FlatPolicy:
         x = np.asarray(obs, dtype=np.float32)
         if x.ndim not in (1, 2) or x.shape[-1] != self.observation_size:
             raise ValueError(
-                f"obs must be ({self.observation_size},) or (n, {self.observation_size}), "
-                f"got shape {x.shape}")
+                f"obs must be ({self.observation_size},) or (n, {self.observation_size}), got shape {x.shape}"
+            )
         if self.mirror is None:
             return self._mlp(x)
         obs_index, action_index = self.mirror

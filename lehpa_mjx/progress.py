@@ -16,8 +16,9 @@ import tqdm
 
 def bar(total: int, desc: str, unit: str, enabled: bool = True) -> tqdm.tqdm:
     """The project's progress bar, on stderr (stdout carries the results)."""
-    return tqdm.tqdm(total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True,
-                     file=sys.stderr, leave=False)
+    return tqdm.tqdm(
+        total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, file=sys.stderr, leave=False
+    )
 
 
 def compile_with_phase_line(fn, *args, what: str, enabled: bool = True):
@@ -31,8 +32,18 @@ def compile_with_phase_line(fn, *args, what: str, enabled: bool = True):
     return compiled
 
 
-def run_chunked(advance, state, total: int, chunk: int, *, what: str, unit: str, label: str = "",
-                axis: int = 0, enabled: bool = True):
+def run_chunked(
+    advance,
+    state,
+    total: int,
+    chunk: int,
+    *,
+    what: str,
+    unit: str,
+    label: str = "",
+    axis: int = 0,
+    enabled: bool = True,
+):
     """Calls `advance(state) -> (state, out)` (jittable; `chunk` units each) until
     `total` units are done; returns (final state, the outs joined along `axis` and cut
     to `total`, as host arrays). `what` names it in the phase lines, `label` (default

@@ -38,6 +38,7 @@ import tqdm
 
 from lehpa_mjx import cli, env as env_lib
 from lehpa_mjx.sim import constants, model as model_lib, physics
+
 # By name too: in Trajectory the field `physics` hides the module from the type checker.
 from lehpa_mjx.sim.physics import SubstepInfo
 from lehpa_mjx.eval import metrics
@@ -120,21 +121,27 @@ def _rollout(env: env_lib.ExoEnv, action_fn: Callable, period_s: float, n_steps:
 
     _, (phys, info, term) = jax.lax.scan(body, state, None, length=n_steps)
     flat = lambda x: x.reshape((-1,) + x.shape[2:])
-    phys = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], flat(rest)]),
-                        state.pipeline_state.physics, phys)
+    phys = jax.tree.map(
+        lambda first, rest: jnp.concatenate([first[None], flat(rest)]), state.pipeline_state.physics, phys
+    )
     return phys, jax.tree.map(flat, info), term
 
 
-def simulate(policy: str, policy_fn: Optional[Callable], env_config: env_lib.EnvConfig,
-             period_s: float, n_substeps: int, model: Optional[physics.CoupledModel] = None):
+def simulate(
+    policy: str,
+    policy_fn: Optional[Callable],
+    env_config: env_lib.EnvConfig,
+    period_s: float,
+    n_substeps: int,
+    model: Optional[physics.CoupledModel] = None,
+):
     """(controller Trajectory, passive Trajectory, the controller's env) over at least
     `n_substeps`, both from the same start, in one jitted program.
 
     policy: "passive", "oracle" or "policy" (then `policy_fn(obs (n_obs,)) -> action (4,)`)."""
     record: dict[str, Any] = dict(time_limit=False, record_substep_physics=True)
     pd_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="pd", **record), model)
-    passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", **record),
-                                 pd_env.model)
+    passive_env = env_lib.ExoEnv(dataclasses.replace(env_config, control="passive", **record), pd_env.model)
     substeps = env_config.substeps_per_step
     n_steps = -(-n_substeps // substeps)
     action_fn: Callable
@@ -184,8 +191,7 @@ class FrameForces(NamedTuple):
 
 def frame_forces(info: physics.SubstepInfo, k: int) -> FrameForces:
     # Trajectory.info holds host (numpy) arrays, though SubstepInfo declares jax.Array.
-    return FrameForces(
-        info.hei[k], info.contact_x[k], info.contact_normal_n[k], info.contact_friction_n[k])  # type: ignore[arg-type]
+    return FrameForces(info.hei[k], info.contact_x[k], info.contact_normal_n[k], info.contact_friction_n[k])  # type: ignore[arg-type]
 
 
 # --- drawing ---------------------------------------------------------------------------
@@ -193,13 +199,26 @@ def render_model(wearer: model_lib.Wearer, exo: model_lib.ExoDesign, config: Ren
     """The scene (human, exo, floor) for viewing: a floor with a 0.5 m grid, a light background,
     the wearer at `config.human_alpha`, an offscreen buffer of the frame's size."""
     spec = model_lib.scene_spec(wearer, exo)
-    spec.add_texture(name="floor", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                     builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT, rgb1=[0.85, 0.85, 0.85],
-                     rgb2=[0.85, 0.85, 0.85], mark=mujoco.mjtMark.mjMARK_EDGE,
-                     markrgb=[0.55, 0.55, 0.55], width=64, height=64)
-    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-                     builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT, rgb1=[1, 1, 1], rgb2=[1, 1, 1],
-                     width=16, height=16)
+    spec.add_texture(
+        name="floor",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
+        rgb1=[0.85, 0.85, 0.85],
+        rgb2=[0.85, 0.85, 0.85],
+        mark=mujoco.mjtMark.mjMARK_EDGE,
+        markrgb=[0.55, 0.55, 0.55],
+        width=64,
+        height=64,
+    )
+    spec.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
+        rgb1=[1, 1, 1],
+        rgb2=[1, 1, 1],
+        width=16,
+        height=16,
+    )
     material = spec.add_material(name="floor", texuniform=True, texrepeat=[2, 2])
     material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor"
     floor = spec.geom("floor")
@@ -243,8 +262,7 @@ class Painter:
         """(from (3,), to (3,), rgba, width_m) of each cuff's HEI force on the exo and each
         foot's ground force at its centre of pressure; the data's kinematics must be current."""
         d, cfg, out = self.data, self.config, []
-        for site, body, components, near in zip(self.cuff_sites, self.cuff_bodies, CUFF_COMPONENTS,
-                                                self.cuff_near):
+        for site, body, components, near in zip(self.cuff_sites, self.cuff_bodies, CUFF_COMPONENTS, self.cuff_near):
             axes = d.xmat[body].reshape(3, 3)  # columns: the body's x, y, z axes in the world
             along, normal_to = forces.hei[components[-2]], forces.hei[components[-1]]
             force = along * axes[:, 0] + normal_to * axes[:, 2]  # (F_n or F_S) x + (F_t or F_V) z
@@ -268,25 +286,30 @@ class Painter:
             out.append((start, start + cfg.grf_arrow_m_per_n * force, GRF_RGBA, 0.018))
         return out
 
-    def frame(self, human_root_pos, human_angles, exo_qpos,
-              forces: Optional[FrameForces] = None) -> np.ndarray:
+    def frame(self, human_root_pos, human_angles, exo_qpos, forces: Optional[FrameForces] = None) -> np.ndarray:
         """(height, width, 3) uint8 of one state; arrows where `forces` are non-zero."""
         d = self.data
-        d.qpos[self.human_qpos] = np.concatenate([np.asarray(human_root_pos) - self.root_offset,
-                                                  human_angles])
+        d.qpos[self.human_qpos] = np.concatenate([np.asarray(human_root_pos) - self.root_offset, human_angles])
         d.qpos[self.exo_qpos] = exo_qpos
         mujoco.mj_forward(self.m, d)
         self.camera.lookat[:] = (human_root_pos[0], 0.0, self.config.camera_height_m)
         self.renderer.update_scene(d, self.camera)
         scene = self.renderer.scene
-        for start, end, rgba, width in (self.arrows(forces) if forces is not None else ()):
+        for start, end, rgba, width in self.arrows(forces) if forces is not None else ():
             if scene.ngeom >= scene.maxgeom:
                 break
             geom = scene.geoms[scene.ngeom]
-            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3),
-                                np.eye(3).reshape(-1), np.asarray(rgba, np.float32))
-            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, width, start,
-                                 start + (end - start) / ARROW_DRAWN_FRACTION)
+            mujoco.mjv_initGeom(
+                geom,
+                mujoco.mjtGeom.mjGEOM_ARROW,
+                np.zeros(3),
+                np.zeros(3),
+                np.eye(3).reshape(-1),
+                np.asarray(rgba, np.float32),
+            )
+            mujoco.mjv_connector(
+                geom, mujoco.mjtGeom.mjGEOM_ARROW, width, start, start + (end - start) / ARROW_DRAWN_FRACTION
+            )
             scene.ngeom += 1
         return self.renderer.render()
 
@@ -330,16 +353,30 @@ def write_video(path, frames: Sequence[np.ndarray], interval_s: float) -> pathli
             sheet.paste(im, (0, k * h))
         palette = sheet.quantize(colors=128, method=Image.Quantize.MEDIANCUT)
         paletted = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
-        paletted[0].save(path, save_all=True, append_images=paletted[1:], loop=0,
-                         duration=round(1000 * interval_s), optimize=False, disposal=1)
+        paletted[0].save(
+            path,
+            save_all=True,
+            append_images=paletted[1:],
+            loop=0,
+            duration=round(1000 * interval_s),
+            optimize=False,
+            disposal=1,
+        )
     else:
         import imageio_ffmpeg
 
         with warnings.catch_warnings():  # ffmpeg is a subprocess (fork + exec): not JAX's concern
             warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
-            writer = imageio_ffmpeg.write_frames(str(path), (w, h), fps=1.0 / interval_s, codec="libx264",
-                                                 pix_fmt_out="yuv420p", quality=7, macro_block_size=4,
-                                                 ffmpeg_log_level="error")
+            writer = imageio_ffmpeg.write_frames(
+                str(path),
+                (w, h),
+                fps=1.0 / interval_s,
+                codec="libx264",
+                pix_fmt_out="yuv420p",
+                quality=7,
+                macro_block_size=4,
+                ffmpeg_log_level="error",
+            )
             writer.send(None)
         for f in frames:
             writer.send(np.ascontiguousarray(f))
@@ -358,11 +395,21 @@ class Video:
     terminated: bool  # the controller met an early-termination condition in the window
 
 
-def render(policy: str, policy_fn: Optional[Callable] = None, *,
-           env_config: env_lib.EnvConfig = env_lib.EnvConfig(), speed_kmh: float = 4.2,
-           cycles: float = 2.0, warmup_cycles: float = 1.0, compare: Optional[str] = None,
-           config: RenderConfig = RenderConfig(), suffix: str = ".mp4", label: str = "",
-           model: Optional[physics.CoupledModel] = None, progress: bool = False) -> Video:
+def render(
+    policy: str,
+    policy_fn: Optional[Callable] = None,
+    *,
+    env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+    speed_kmh: float = 4.2,
+    cycles: float = 2.0,
+    warmup_cycles: float = 1.0,
+    compare: Optional[str] = None,
+    config: RenderConfig = RenderConfig(),
+    suffix: str = ".mp4",
+    label: str = "",
+    model: Optional[physics.CoupledModel] = None,
+    progress: bool = False,
+) -> Video:
     """Frames of `policy` ("passive", "oracle" or "policy" with `policy_fn(obs) -> action`)
     walking `cycles` gait cycles at `speed_kmh` after `warmup_cycles`; `compare="passive"`
     puts passive mode on the left. `suffix` decides the frame interval (a GIF's 10 ms)."""
@@ -380,12 +427,12 @@ def render(policy: str, policy_fn: Optional[Callable] = None, *,
     start = int(round(warmup_cycles * period / dt))
     at = start + np.round(np.arange(n_frames) * interval / dt).astype(int)  # substep of each frame
     ours, passive, env = simulate(policy, policy_fn, env_config, period, int(at[-1]) + 1, model)
-    lam = (np.ones(n_frames) if policy == "passive"
-           else running_global_ratio(ours.info.hei, passive.info.hei, start, at))
+    lam = np.ones(n_frames) if policy == "passive" else running_global_ratio(ours.info.hei, passive.info.hei, start, at)
 
     shown = [passive, ours] if compare == "passive" else [ours]
-    painter = Painter(render_model(model.wearer, model.exo_design, config), config,
-                      config.width_px // len(shown), env.delta)
+    painter = Painter(
+        render_model(model.wearer, model.exo_design, config), config, config.width_px // len(shown), env.delta
+    )
     prepared = []
     for traj in shown:
         states = jax.tree.map(lambda x: x[at], traj.physics)
@@ -394,18 +441,19 @@ def render(policy: str, policy_fn: Optional[Callable] = None, *,
     legend = "arrows: HEI on the exo, |F|/Delta green 0 - red 1; GRF blue" if config.draw_forces else ""
     frames = []
     try:
-        for f in tqdm.trange(n_frames, desc="rendering", unit="frame", disable=not progress,
-                             dynamic_ncols=True):
+        for f in tqdm.trange(n_frames, desc="rendering", unit="frame", disable=not progress, dynamic_ncols=True):
             t, phase = (at[f] - start) * dt, (at[f] * dt / period) % 1.0
             panels = []
             for traj, states, angles in prepared:
                 forces = frame_forces(traj.info, at[f]) if config.draw_forces else None
                 image = painter.frame(states.human_root_pos[f], angles[f], states.exo_qpos[f], forces)
                 value = 1.0 if traj.name == "passive" else lam[f]
-                lines = [names[traj.name] + ("  EARLY TERMINATION" if traj.terminated[at[f]] else ""),
-                         f"t {t:5.2f} s   phase {100 * phase:3.0f} %",
-                         f"{speed_kmh:.1f} km/h (T {period:.3f} s)",
-                         "lambda so far " + (f"{value:.2f}" if np.isfinite(value) else "--")]
+                lines = [
+                    names[traj.name] + ("  EARLY TERMINATION" if traj.terminated[at[f]] else ""),
+                    f"t {t:5.2f} s   phase {100 * phase:3.0f} %",
+                    f"{speed_kmh:.1f} km/h (T {period:.3f} s)",
+                    "lambda so far " + (f"{value:.2f}" if np.isfinite(value) else "--"),
+                ]
                 panels.append(overlay(image, lines, legend))
             frames.append(np.concatenate(panels, axis=1))
     finally:
@@ -415,12 +463,17 @@ def render(policy: str, policy_fn: Optional[Callable] = None, *,
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--policy", required=True,
-                        help="passive, oracle, a training run or checkpoint dir, or an exported policy dir")
+    parser.add_argument(
+        "--policy", required=True, help="passive, oracle, a training run or checkpoint dir, or an exported policy dir"
+    )
     parser.add_argument("--speed", type=float, default=4.2, help="walking speed, km/h")
     parser.add_argument("--cycles", type=float, default=2.0, help="gait cycles rendered")
-    parser.add_argument("--warmup-cycles", type=float, default=1.0,
-                        help="gait cycles simulated before the first frame (as lehpa_mjx.eval)")
+    parser.add_argument(
+        "--warmup-cycles",
+        type=float,
+        default=1.0,
+        help="gait cycles simulated before the first frame (as lehpa_mjx.eval)",
+    )
     parser.add_argument("--compare", choices=COMPARE_CHOICES, help="render passive mode beside it")
     parser.add_argument("--out", type=pathlib.Path, required=True, help="FILE.mp4 or FILE.gif")
     parser.add_argument("--width", type=int, default=RenderConfig.width_px, help="frame width, px")
@@ -432,20 +485,30 @@ def main(argv=None):
     from lehpa_mjx.eval.__main__ import BUILTIN, load_policy
 
     out = check_out_path(args.out)
-    config = RenderConfig(width_px=args.width, height_px=args.height, fps=args.fps,
-                          draw_forces=not args.no_forces)
+    config = RenderConfig(width_px=args.width, height_px=args.height, fps=args.fps, draw_forces=not args.no_forces)
     env_dict, policy_fn, label, kind = {}, None, "", args.policy
     if args.policy not in BUILTIN:
         policy_fn, identity, env_dict = load_policy(args.policy)
         kind, label = "policy", f"policy {pathlib.Path(args.policy).name}"
-    video = render(kind, policy_fn, env_config=env_lib.EnvConfig.from_dict(env_dict),
-                   speed_kmh=args.speed, cycles=args.cycles, warmup_cycles=args.warmup_cycles,
-                   compare=args.compare, config=config, suffix=out.suffix.lower(), label=label,
-                   progress=True)
+    video = render(
+        kind,
+        policy_fn,
+        env_config=env_lib.EnvConfig.from_dict(env_dict),
+        speed_kmh=args.speed,
+        cycles=args.cycles,
+        warmup_cycles=args.warmup_cycles,
+        compare=args.compare,
+        config=config,
+        suffix=out.suffix.lower(),
+        label=label,
+        progress=True,
+    )
     write_video(out, video.frames, video.interval_s)
-    print(f"wrote {out} ({len(video.frames)} frames, {1 / video.interval_s:.1f} frames/s, "
-          f"{out.stat().st_size / 1024:.0f} KiB); lambda over the window {video.global_ratio[-1]:.3f}"
-          + ("; the controller met an early-termination condition" if video.terminated else ""))
+    print(
+        f"wrote {out} ({len(video.frames)} frames, {1 / video.interval_s:.1f} frames/s, "
+        f"{out.stat().st_size / 1024:.0f} KiB); lambda over the window {video.global_ratio[-1]:.3f}"
+        + ("; the controller met an early-termination condition" if video.terminated else "")
+    )
     return 0
 
 

@@ -56,45 +56,69 @@ def named_conditions(config: randomize.RandomizationConfig, n_harmonics: int, n_
     full = lambda shape, value: np.full(shape, value, np.float32)
     n_j = gait.NUM_JOINTS
     ends = lambda name, field, lo_hi, shape: [
-        Condition(f"{name}_{tag}", fields=((field, full(shape, v)),)) for tag, v in zip(("low", "high"), lo_hi)]
+        Condition(f"{name}_{tag}", fields=((field, full(shape, v)),)) for tag, v in zip(("low", "high"), lo_hi)
+    ]
     out = [Condition("nominal")]
     lo, hi = c.stature_m
-    out += [Condition("stature_low", model_lib.Wearer(stature_m=lo)),
-            Condition("stature_high", model_lib.Wearer(stature_m=hi))]
+    out += [
+        Condition("stature_low", model_lib.Wearer(stature_m=lo)),
+        Condition("stature_high", model_lib.Wearer(stature_m=hi)),
+    ]
     lo, hi = c.body_mass_kg
-    out += [Condition("mass_low", model_lib.Wearer(body_mass_kg=lo)),
-            Condition("mass_high", model_lib.Wearer(body_mass_kg=hi))]
+    out += [
+        Condition("mass_low", model_lib.Wearer(body_mass_kg=lo)),
+        Condition("mass_high", model_lib.Wearer(body_mass_kg=hi)),
+    ]
     lo, hi = c.segment_scale
-    out += [Condition("legs_short", model_lib.Wearer(thigh_scale=lo, shank_scale=lo)),
-            Condition("legs_long", model_lib.Wearer(thigh_scale=hi, shank_scale=hi)),
-            Condition("thigh_long_shank_short", model_lib.Wearer(thigh_scale=hi, shank_scale=lo))]
+    out += [
+        Condition("legs_short", model_lib.Wearer(thigh_scale=lo, shank_scale=lo)),
+        Condition("legs_long", model_lib.Wearer(thigh_scale=hi, shank_scale=hi)),
+        Condition("thigh_long_shank_short", model_lib.Wearer(thigh_scale=hi, shank_scale=lo)),
+    ]
     out += ends("gait_amplitude", "amplitude_scale", c.amplitude_scale, (n_j,))
     out += ends("gait_harmonics", "harmonic_scale", c.harmonic_scale, (n_harmonics, n_j))
     out += ends("gait_offset", "angle_offset_rad", (-c.angle_offset_rad, c.angle_offset_rad), (n_j,))
     pace = lambda slow, jitter: (("pace_amplitude", np.array([slow, jitter], np.float32)),)
-    out += [Condition("pace_jitter", fields=pace(0.0, c.period_jitter)),
-            Condition("speed_change", fields=pace(c.speed_change, 0.0))]
+    out += [
+        Condition("pace_jitter", fields=pace(0.0, c.period_jitter)),
+        Condition("speed_change", fields=pace(c.speed_change, 0.0)),
+    ]
     out += ends("strap_stiffness", "strap_stiffness_scale", c.strap_stiffness_scale, (randomize.N_STRAPS,))
     out += ends("strap_damping", "strap_damping_scale", c.strap_damping_scale, (randomize.N_STRAPS,))
     out += ends("cuff_offset", "cuff_offset_m", (-c.cuff_offset_m, c.cuff_offset_m), (len(randomize.CUFF_SITES),))
     out += ends("exo_mass", "exo_mass_scale", c.exo_mass_scale, (n_exo_bodies,))
     out += ends("actuator_strength", "actuator_strength", c.actuator_strength, (len(constants.ACTION_JOINTS),))
-    out += [Condition("joint_friction_high", fields=(
-        ("joint_friction_nms_per_rad", full(randomize.N_EXO_JOINTS, c.joint_friction_nms_per_rad[1])),))]
+    out += [
+        Condition(
+            "joint_friction_high",
+            fields=(("joint_friction_nms_per_rad", full(randomize.N_EXO_JOINTS, c.joint_friction_nms_per_rad[1])),),
+        )
+    ]
     out += ends("ground_friction", "ground_friction_scale", c.ground_friction_scale, ())
     noise_max = np.asarray(randomize.per_signal(c.angle_noise_rad, c.rate_noise_rad_per_s, c.hei_noise_n))
-    offset_max = np.asarray(randomize.per_signal(c.angle_offset_max_rad, c.rate_offset_max_rad_per_s,
-                                                  c.hei_offset_max_n))
+    offset_max = np.asarray(
+        randomize.per_signal(c.angle_offset_max_rad, c.rate_offset_max_rad_per_s, c.hei_offset_max_n)
+    )
     out += [
-        Condition("sensor_noise_high", fields=(("obs_noise_std", noise_max),
-                                               ("hei_noise_fraction", np.float32(c.hei_noise_fraction)))),
-        Condition("sensor_offset_drift_high", fields=(
-            ("obs_offset", offset_max), ("obs_offset_max", offset_max),
-            ("obs_drift_std", offset_max * np.float32(c.drift_fraction_per_sqrt_s)))),
-        Condition("obs_latency_high", fields=(
-            ("obs_latency_substeps", np.int32(randomize.substeps_of(c.obs_latency_s[1]))),)),
-        Condition("action_latency_high", fields=(
-            ("action_latency_substeps", np.int32(randomize.substeps_of(c.action_latency_s[1]))),)),
+        Condition(
+            "sensor_noise_high",
+            fields=(("obs_noise_std", noise_max), ("hei_noise_fraction", np.float32(c.hei_noise_fraction))),
+        ),
+        Condition(
+            "sensor_offset_drift_high",
+            fields=(
+                ("obs_offset", offset_max),
+                ("obs_offset_max", offset_max),
+                ("obs_drift_std", offset_max * np.float32(c.drift_fraction_per_sqrt_s)),
+            ),
+        ),
+        Condition(
+            "obs_latency_high", fields=(("obs_latency_substeps", np.int32(randomize.substeps_of(c.obs_latency_s[1]))),)
+        ),
+        Condition(
+            "action_latency_high",
+            fields=(("action_latency_substeps", np.int32(randomize.substeps_of(c.action_latency_s[1]))),),
+        ),
     ]
     return out
 
@@ -105,8 +129,10 @@ def _with_fields(variation: randomize.Variation, fields, pace_frequency_hz) -> r
     pace = variation.pace
     # .replace: added by flax.struct.dataclass, which mypy does not see.
     if "pace_amplitude" in values:
-        pace = pace.replace(amplitude=jnp.asarray(values.pop("pace_amplitude")),  # type: ignore[attr-defined]
-                            frequency_hz=jnp.asarray(pace_frequency_hz, jnp.float32))
+        pace = pace.replace(  # type: ignore[attr-defined]
+            amplitude=jnp.asarray(values.pop("pace_amplitude")),
+            frequency_hz=jnp.asarray(pace_frequency_hz, jnp.float32),
+        )
     return variation.replace(pace=pace, **{k: jnp.asarray(v) for k, v in values.items()})  # type: ignore[attr-defined]
 
 
@@ -128,9 +154,13 @@ class Suite:
     periods_s: np.ndarray  # (C, S)
 
 
-def build_suite(config: randomize.RandomizationConfig = randomize.RandomizationConfig(),
-                n_random: int = DEFAULT_RANDOM_WEARERS, seed: int = DEFAULT_SEED,
-                speeds_kmh=constants.EVAL_SPEEDS_KMH, only: Optional[list] = None) -> Suite:
+def build_suite(
+    config: randomize.RandomizationConfig = randomize.RandomizationConfig(),
+    n_random: int = DEFAULT_RANDOM_WEARERS,
+    seed: int = DEFAULT_SEED,
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    only: Optional[list] = None,
+) -> Suite:
     """Named conditions (optionally `only` those names) and `n_random` full random draws
     (wearers drawn on the host with `seed`, everything else by `randomize.sample`)."""
     nominal_model = physics.CoupledModel()
@@ -143,8 +173,10 @@ def build_suite(config: randomize.RandomizationConfig = randomize.RandomizationC
         named = [c for c in named if c.name in only]
     rng = np.random.default_rng(seed)
     u = lambda r: float(rng.uniform(r[0], r[1]))
-    random_wearers = [model_lib.Wearer(u(config.stature_m), u(config.body_mass_kg), u(config.segment_scale),
-                                       u(config.segment_scale)) for _ in range(n_random)]
+    random_wearers = [
+        model_lib.Wearer(u(config.stature_m), u(config.body_mass_kg), u(config.segment_scale), u(config.segment_scale))
+        for _ in range(n_random)
+    ]
     wearers: list[model_lib.Wearer]
     wearers, index = [], {}
     for w in [c.wearer for c in named] + random_wearers:
@@ -161,9 +193,20 @@ def build_suite(config: randomize.RandomizationConfig = randomize.RandomizationC
         row_periods = [constants.period_from_speed_kmh(v, float(stride[w])) for v in speeds_kmh]
         # Pace terms at fixed, typical frequencies: a 10 s speed cycle, a jitter over 2.5 strides.
         # (.replace: added by flax.struct.dataclass, which mypy does not see.)
-        rows.append([_clip_pace(_with_fields(base.replace(wearer_index=jnp.int32(w)),  # type: ignore[attr-defined]
-                                             c.fields, (0.1, 0.4 / period)),
-                                v, config) for v, period in zip(speeds_kmh, row_periods)])
+        rows.append(
+            [
+                _clip_pace(
+                    _with_fields(
+                        base.replace(wearer_index=jnp.int32(w)),  # type: ignore[attr-defined]
+                        c.fields,
+                        (0.1, 0.4 / period),
+                    ),
+                    v,
+                    config,
+                )
+                for v, period in zip(speeds_kmh, row_periods)
+            ]
+        )
         periods.append(row_periods)
     keys = jax.random.split(jax.random.PRNGKey(seed), max(n_random, 1))
     for k in range(n_random):
@@ -179,13 +222,24 @@ def build_suite(config: randomize.RandomizationConfig = randomize.RandomizationC
     return Suite(names, kinds, pool, variations, np.asarray(periods, np.float64))
 
 
-def run_suite(policy_fn: Optional[Callable], suite: Suite, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
-              cycles: int = DEFAULT_CYCLES, warmup_cycles: int = 1, progress: bool = False) -> dict:
+def run_suite(
+    policy_fn: Optional[Callable],
+    suite: Suite,
+    env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+    cycles: int = DEFAULT_CYCLES,
+    warmup_cycles: int = 1,
+    progress: bool = False,
+) -> dict:
     """RMS (3 controllers: passive, oracle, policy (a copy of the oracle's if None), C, S, 11)
     and early terminations (3, C, S) of the sweep on every condition."""
     randomization = env_config.randomization or randomize.RandomizationConfig()
-    base = dataclasses.replace(env_config, time_limit=False, randomization=randomization,
-                               record_substep_hei=False, record_substep_physics=False)
+    base = dataclasses.replace(
+        env_config,
+        time_limit=False,
+        randomization=randomization,
+        record_substep_hei=False,
+        record_substep_physics=False,
+    )
     pd_env = env_lib.ExoEnv(dataclasses.replace(base, control="pd"), wearer_pool=suite.pool)
     passive_env = env_lib.ExoEnv(dataclasses.replace(base, control="passive"), pd_env.model, suite.pool)
     dt = pd_env.dt
@@ -224,17 +278,21 @@ def run_suite(policy_fn: Optional[Callable], suite: Suite, env_config: env_lib.E
 
     def advance(states):
         pd_states, passive_states = states
-        pd_states, pd_out = jax.vmap(lambda flag, st: jax.vmap(
-            lambda s: rollout(pd_env, lambda x: pd_action(x, flag), s))(st))(use_oracle, pd_states)
+        pd_states, pd_out = jax.vmap(
+            lambda flag, st: jax.vmap(lambda s: rollout(pd_env, lambda x: pd_action(x, flag), s))(st)
+        )(use_oracle, pd_states)
         passive_states, passive_out = jax.vmap(lambda s: rollout(passive_env, passive_env.passive_policy, s))(
-            passive_states)
+            passive_states
+        )
         return (pd_states, passive_states), jax.tree.map(
-            lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out)
+            lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out
+        )
 
     what = f"the robustness suite ({n_conditions} conditions x {n_speeds} speeds x 3 controllers)"
     states = progress_lib.compile_with_phase_line(init, what="the suite's start states", enabled=progress)()
     _, (hei_sq, termination) = progress_lib.run_chunked(
-        advance, states, n_steps, CHUNK_STEPS, what=what, unit="step", label="suite", axis=2, enabled=progress)
+        advance, states, n_steps, CHUNK_STEPS, what=what, unit="step", label="suite", axis=2, enabled=progress
+    )
     shape = lambda x: x.reshape((x.shape[0], n_conditions, n_speeds) + x.shape[2:])
     hei_sq, termination = shape(hei_sq), shape(termination)  # (controller, C, S, n_steps, ...)
     if policy_fn is None:  # the oracle under test
@@ -252,46 +310,69 @@ def summarise(suite: Suite, result: dict, speeds_kmh=constants.EVAL_SPEEDS_KMH) 
     rms, terminated = result["rms"], result["terminated"]
     conditions = []
     for c, name in enumerate(suite.names):
-        entry = {"name": name, "kind": suite.kinds[c],
-                 "wearer": dataclasses.asdict(suite.pool.wearers[int(suite.variations.wearer_index[c, 0])])}
+        entry = {
+            "name": name,
+            "kind": suite.kinds[c],
+            "wearer": dataclasses.asdict(suite.pool.wearers[int(suite.variations.wearer_index[c, 0])]),
+        }
         for k, controller in ((1, "oracle"), (2, "policy")):
             s = metrics.summarise(rms[k, c], rms[0, c], terminated=terminated[k, c], speeds_kmh=speeds_kmh)
             comps = s["components"]
             table4 = [comps[n] for n in metrics.TABLE4_COMPONENTS]
             finite = lambda xs: [x for x in xs if x is not None]
             entry[controller] = {
-                "global_ratio": s["global_ratio"], "global_ratio_both_legs": s["global_ratio_both_legs"],
+                "global_ratio": s["global_ratio"],
+                "global_ratio_both_legs": s["global_ratio_both_legs"],
                 "max_weighted_ratio_table4": max(finite([t["weighted_ratio"] for t in table4]), default=None),
                 "max_weighted_ratio_both_legs": max(finite([comps[n]["weighted_ratio"] for n in comps]), default=None),
                 "max_ratio_table4": max(finite([r for t in table4 for r in t["ratio"]]), default=None),
                 "terminated": bool(terminated[k, c].any()),
-                "weighted_ratio": {n: comps[n]["weighted_ratio"] for n in comps}}
+                "weighted_ratio": {n: comps[n]["weighted_ratio"] for n in comps},
+            }
         conditions.append(entry)
 
     def stats(kind, controller):
-        values = np.array([e[controller]["global_ratio"] for e in conditions if e["kind"] == kind
-                           and e[controller]["global_ratio"] is not None])
+        values = np.array(
+            [
+                e[controller]["global_ratio"]
+                for e in conditions
+                if e["kind"] == kind and e[controller]["global_ratio"] is not None
+            ]
+        )
         if not len(values):
             return None
-        return {"n": int(len(values)), "median": float(np.median(values)), "p95": float(np.percentile(values, 95)),
-                "max": float(values.max()), "min": float(values.min()),
-                "terminated": sum(e[controller]["terminated"] for e in conditions if e["kind"] == kind)}
+        return {
+            "n": int(len(values)),
+            "median": float(np.median(values)),
+            "p95": float(np.percentile(values, 95)),
+            "max": float(values.max()),
+            "min": float(values.min()),
+            "terminated": sum(e[controller]["terminated"] for e in conditions if e["kind"] == kind),
+        }
 
     named = [e for e in conditions if e["kind"] == "named"]
-    policy_named_ok = all((e["policy"]["global_ratio"] or math.inf) <= MAX_NAMED_GLOBAL_RATIO
-                          and (e["policy"]["max_weighted_ratio_table4"] or math.inf) <= 1.0
-                          and not e["policy"]["terminated"] for e in named)
+    policy_named_ok = all(
+        (e["policy"]["global_ratio"] or math.inf) <= MAX_NAMED_GLOBAL_RATIO
+        and (e["policy"]["max_weighted_ratio_table4"] or math.inf) <= 1.0
+        and not e["policy"]["terminated"]
+        for e in named
+    )
     random_stats = {c: stats("random", c) for c in ("oracle", "policy")}
     p = random_stats["policy"]
     return {
         "conditions": conditions,
         "random": random_stats,
         "goals": {
-            "named_global_ratio_max": MAX_NAMED_GLOBAL_RATIO, "random_median_max": MAX_RANDOM_MEDIAN,
+            "named_global_ratio_max": MAX_NAMED_GLOBAL_RATIO,
+            "random_median_max": MAX_RANDOM_MEDIAN,
             "random_p95_max": MAX_RANDOM_P95,
             "named_met": bool(policy_named_ok),
-            "random_met": bool(p is not None and p["median"] <= MAX_RANDOM_MEDIAN and p["p95"] <= MAX_RANDOM_P95
-                               and p["terminated"] == 0),
+            "random_met": bool(
+                p is not None
+                and p["median"] <= MAX_RANDOM_MEDIAN
+                and p["p95"] <= MAX_RANDOM_P95
+                and p["terminated"] == 0
+            ),
         },
         "speeds_kmh": [float(v) for v in speeds_kmh],
     }
@@ -302,31 +383,42 @@ def _fmt(x):
 
 
 def write_table(path: pathlib.Path, summary: dict, policy_name: str) -> None:
-    lines = [f"# Robustness suite: {policy_name}", "",
-             "lambda* (Eq. (10), right leg), lambda* of both legs and the largest Table 4 lambda_bar per "
-             "condition; ✗ = an early termination. The oracle is privileged (it sees the wearer's true angles).",
-             "", "| condition | policy lambda* | both legs | max lambda_bar | oracle lambda* | oracle max lambda_bar |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        f"# Robustness suite: {policy_name}",
+        "",
+        "lambda* (Eq. (10), right leg), lambda* of both legs and the largest Table 4 lambda_bar per "
+        "condition; ✗ = an early termination. The oracle is privileged (it sees the wearer's true angles).",
+        "",
+        "| condition | policy lambda* | both legs | max lambda_bar | oracle lambda* | oracle max lambda_bar |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for e in summary["conditions"]:
         if e["kind"] != "named":
             continue
         p, o = e["policy"], e["oracle"]
         mark = " ✗" if p["terminated"] else ""
-        lines.append(f"| {e['name']} | {_fmt(p['global_ratio'])}{mark} | {_fmt(p['global_ratio_both_legs'])} | "
-                     f"{_fmt(p['max_weighted_ratio_table4'])} | {_fmt(o['global_ratio'])} | "
-                     f"{_fmt(o['max_weighted_ratio_table4'])} |")
+        lines.append(
+            f"| {e['name']} | {_fmt(p['global_ratio'])}{mark} | {_fmt(p['global_ratio_both_legs'])} | "
+            f"{_fmt(p['max_weighted_ratio_table4'])} | {_fmt(o['global_ratio'])} | "
+            f"{_fmt(o['max_weighted_ratio_table4'])} |"
+        )
     for controller in ("policy", "oracle"):
         r = summary["random"][controller]
         if r:
             lines.append("")
-            lines.append(f"{r['n']} random draws, {controller}: median lambda* {r['median']:.3f}, "
-                         f"95th percentile {r['p95']:.3f}, range {r['min']:.3f}-{r['max']:.3f}, "
-                         f"{r['terminated']} with an early termination.")
+            lines.append(
+                f"{r['n']} random draws, {controller}: median lambda* {r['median']:.3f}, "
+                f"95th percentile {r['p95']:.3f}, range {r['min']:.3f}-{r['max']:.3f}, "
+                f"{r['terminated']} with an early termination."
+            )
     g = summary["goals"]
-    lines += ["", f"Goals (issue 15): every named condition lambda* <= {g['named_global_ratio_max']}, "
-              f"every Table 4 lambda_bar <= 1, no termination: {'met' if g['named_met'] else 'not met'}; "
-              f"random median <= {g['random_median_max']}, 95th percentile <= {g['random_p95_max']}: "
-              f"{'met' if g['random_met'] else 'not met'}."]
+    lines += [
+        "",
+        f"Goals (issue 15): every named condition lambda* <= {g['named_global_ratio_max']}, "
+        f"every Table 4 lambda_bar <= 1, no termination: {'met' if g['named_met'] else 'not met'}; "
+        f"random median <= {g['random_median_max']}, 95th percentile <= {g['random_p95_max']}: "
+        f"{'met' if g['random_met'] else 'not met'}.",
+    ]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -365,8 +457,9 @@ def plot(path: pathlib.Path, summary: dict, policy_name: str) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--policy", required=True, help="passive, oracle, a training run or an exported policy dir")
-    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "robustness",
-                        help="default runs/robustness")
+    parser.add_argument(
+        "--out", type=pathlib.Path, default=constants.RUNS_DIR / "robustness", help="default runs/robustness"
+    )
     parser.add_argument("--random", type=int, default=DEFAULT_RANDOM_WEARERS, help="random draws (default 64)")
     parser.add_argument("--cycles", type=int, default=DEFAULT_CYCLES, help="measured cycles per speed (default 3)")
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
@@ -391,9 +484,14 @@ def main(argv=None) -> int:
         result["rms"][2] = result["rms"][0]
         result["terminated"][2] = result["terminated"][0]
     summary = summarise(suite, result)
-    summary.update(policy=identity, cycles=args.cycles, seed=args.seed, wall_clock_s=time.time() - started,
-                   device=jax.devices()[0].device_kind,
-                   randomization=env_config.randomization.to_dict())  # type: ignore[union-attr]
+    summary.update(
+        policy=identity,
+        cycles=args.cycles,
+        seed=args.seed,
+        wall_clock_s=time.time() - started,
+        device=jax.devices()[0].device_kind,
+        randomization=env_config.randomization.to_dict(),  # type: ignore[union-attr]
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "robustness.json").write_text(json.dumps(summary, indent=1))
     name = pathlib.Path(args.policy).name if args.policy not in eval_main.BUILTIN else args.policy

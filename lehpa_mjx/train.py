@@ -57,13 +57,19 @@ def _config_of(args, parser) -> tuple[str, training.TrainConfig, pathlib.Path]:
 def _print_summary(summary: dict) -> None:
     sel, t = summary["selected"]["global_ratio"], summary["training"]
     rate = t.get("env_steps_per_s")
-    print(f"summary: {summary['env_steps_per_seed']} env steps per seed, {summary['train_wall_clock_s']:.0f} s "
-          f"of training, {rate or float('nan'):.0f} env steps/s ({summary['device']})")
+    print(
+        f"summary: {summary['env_steps_per_seed']} env steps per seed, {summary['train_wall_clock_s']:.0f} s "
+        f"of training, {rate or float('nan'):.0f} env steps/s ({summary['device']})"
+    )
     if "episode_return_first" in t:
-        print(f"  episode return     first {t['episode_return_first']:.2f} -> last {t['episode_return_last']:.2f}; "
-              f"termination rate {t['termination_rate_first']:.2f} -> {t['termination_rate_last']:.2f}")
-    print(f"  lambda* (Eq. 9) of the selected policy: {sel['values']} (oracle "
-          f"{summary['oracle_global_ratio']:.3f}); stopped by {summary['stopped_by']}")
+        print(
+            f"  episode return     first {t['episode_return_first']:.2f} -> last {t['episode_return_last']:.2f}; "
+            f"termination rate {t['termination_rate_first']:.2f} -> {t['termination_rate_last']:.2f}"
+        )
+    print(
+        f"  lambda* (Eq. 9) of the selected policy: {sel['values']} (oracle "
+        f"{summary['oracle_global_ratio']:.3f}); stopped by {summary['stopped_by']}"
+    )
 
 
 def main(argv=None):
@@ -71,33 +77,46 @@ def main(argv=None):
     parser.add_argument("--config", help="name in experiments/configs, JSON file or inline JSON")
     parser.add_argument("--run-dir", type=pathlib.Path, help="default runs/<config>-<time>")
     parser.add_argument("--resume", type=pathlib.Path, help="continue the run in this directory")
-    parser.add_argument("--step", type=int,
-                        help="with --resume: the checkpoint (env step) to continue from "
-                             "(default: the newest that restores)")
+    parser.add_argument(
+        "--step",
+        type=int,
+        help="with --resume: the checkpoint (env step) to continue from (default: the newest that restores)",
+    )
     parser.add_argument("--total-steps", type=int, help="override run.total_env_steps")
     parser.add_argument("--devices", type=int, help="override run.devices (default 1)")
-    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
-                        help="a progress bar (default on; --no-progress for plain log lines)")
+    parser.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="a progress bar (default on; --no-progress for plain log lines)",
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     # Full float32 matmuls in physics and networks (TF32 hurts RL, mujoco_playground#86).
-    jax.config.update("jax_default_matmul_precision",
-                      os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest"))
+    jax.config.update("jax_default_matmul_precision", os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "highest"))
     name, config, run_dir = _config_of(args, parser)
     if args.total_steps is not None:
         config = config.with_run(total_env_steps=args.total_steps)
     if args.devices is not None:
         config = config.with_run(devices=args.devices)
     print(f"config {name}: {config.description}".rstrip(": "))
-    print(f"device {jax.devices()[0].device_kind} x{config.run.devices}; run dir {run_dir}; "
-          f"{config.run.seeds} seed(s) x {config.td3.num_envs} envs, {config.run.total_env_steps} env steps, "
-          f"K={config.td3.grad_updates_per_step}, batch {config.td3.batch_size}, "
-          f"networks {config.td3.actor_hidden}/{config.td3.critic_hidden}", flush=True)
+    print(
+        f"device {jax.devices()[0].device_kind} x{config.run.devices}; run dir {run_dir}; "
+        f"{config.run.seeds} seed(s) x {config.td3.num_envs} envs, {config.run.total_env_steps} env steps, "
+        f"K={config.td3.grad_updates_per_step}, batch {config.td3.batch_size}, "
+        f"networks {config.td3.actor_hidden}/{config.td3.critic_hidden}",
+        flush=True,
+    )
     try:
-        summary = training.run(config, run_dir, name=name, resume=args.resume is not None,
-                               resume_step=args.step, progress=args.progress,
-                               command="python -m lehpa_mjx.train " + " ".join(
-                                   argv if argv is not None else sys.argv[1:]))
+        summary = training.run(
+            config,
+            run_dir,
+            name=name,
+            resume=args.resume is not None,
+            resume_step=args.step,
+            progress=args.progress,
+            command="python -m lehpa_mjx.train " + " ".join(argv if argv is not None else sys.argv[1:]),
+        )
     except KeyboardInterrupt:
         cli.exit_interrupted_before_training()
     except selection.NothingToExport as stop:

@@ -63,11 +63,21 @@ class RunConfig:
         nonneg_int = (int, lambda v: v >= 0, "an int >= 0")
         pos_int = (int, lambda v: v >= 1, "an int >= 1")
         nonneg = (float, lambda v: 0 <= v < math.inf, "a finite float >= 0")
-        config_util.check_fields(self, {
-            "total_env_steps": nonneg_int, "time_budget_s": nonneg, "seeds": pos_int,
-            "chunk_iterations": pos_int, "checkpoint_every_chunks": nonneg_int,
-            "max_checkpoints": pos_int, "eval_every_chunks": nonneg_int, "eval_every_s": nonneg,
-            "eval_cycles": pos_int, "devices": pos_int})
+        config_util.check_fields(
+            self,
+            {
+                "total_env_steps": nonneg_int,
+                "time_budget_s": nonneg,
+                "seeds": pos_int,
+                "chunk_iterations": pos_int,
+                "checkpoint_every_chunks": nonneg_int,
+                "max_checkpoints": pos_int,
+                "eval_every_chunks": nonneg_int,
+                "eval_every_s": nonneg,
+                "eval_cycles": pos_int,
+                "devices": pos_int,
+            },
+        )
         if not self.total_env_steps and not self.time_budget_s:
             raise ValueError("RunConfig: set total_env_steps or time_budget_s (both 0 never stops)")
 
@@ -102,16 +112,20 @@ class TrainConfig:
         if not math.isclose(self.td3.action_scale, scale, rel_tol=1e-6):
             raise ValueError(
                 f"td3.action_scale ({self.td3.action_scale}) must be {scale} for "
-                f"env.normalized_actions={self.env.normalized_actions}")
+                f"env.normalized_actions={self.env.normalized_actions}"
+            )
         if self.env.scale_observations and self.td3.normalize_observations:
-            raise ValueError("env.scale_observations and td3.normalize_observations are both on: "
-                             "keep one normaliser (the learner's running one is the default)")
+            raise ValueError(
+                "env.scale_observations and td3.normalize_observations are both on: "
+                "keep one normaliser (the learner's running one is the default)"
+            )
         if not self.env.time_limit:
             raise ValueError("env.time_limit must be true for TD3 (the env owns the time limit)")
         if self.td3.data_shards % self.run.devices:
             raise ValueError(
                 f"td3.data_shards ({self.td3.data_shards}) must be a multiple of run.devices "
-                f"({self.run.devices}): envs and replay data are split over the devices")
+                f"({self.run.devices}): envs and replay data are split over the devices"
+            )
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "TrainConfig":
@@ -123,9 +137,12 @@ class TrainConfig:
         description = values.get("description", "")
         if not isinstance(description, str):
             raise ValueError(f"config description must be a string, got {description!r}")
-        return cls(env=env_lib.EnvConfig.from_dict(values.get("env", {})),
-                   td3=td3_lib.TD3Config.from_dict(values.get("td3", {})),
-                   run=RunConfig.from_dict(values.get("run", {})), description=description)
+        return cls(
+            env=env_lib.EnvConfig.from_dict(values.get("env", {})),
+            td3=td3_lib.TD3Config.from_dict(values.get("td3", {})),
+            run=RunConfig.from_dict(values.get("run", {})),
+            description=description,
+        )
 
     @classmethod
     def from_recorded(cls, values: Mapping[str, Any]) -> "TrainConfig":
@@ -136,8 +153,12 @@ class TrainConfig:
         return cls.from_dict(values)
 
     def to_dict(self) -> dict:
-        return {"description": self.description, "env": self.env.to_dict(),
-                "td3": self.td3.to_dict(), "run": dataclasses.asdict(self.run)}
+        return {
+            "description": self.description,
+            "env": self.env.to_dict(),
+            "td3": self.td3.to_dict(),
+            "run": dataclasses.asdict(self.run),
+        }
 
     def with_run(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, run=dataclasses.replace(self.run, **changes))
@@ -201,17 +222,35 @@ def make_programs(env, config: td3_lib.TD3Config, run: RunConfig) -> Programs:
     sharding = jax.tree.map(_seeded, one)
     replicated = NamedSharding(mesh, PartitionSpec())
     init = jax.jit(jax.vmap(learner.init_fn), out_shardings=sharding)
-    chunk = jax.jit(jax.vmap(learner.chunk_fn, in_axes=(0, None)), static_argnums=1, donate_argnums=0,
-                    in_shardings=(sharding,), out_shardings=(sharding, replicated))
+    chunk = jax.jit(
+        jax.vmap(learner.chunk_fn, in_axes=(0, None)),
+        static_argnums=1,
+        donate_argnums=0,
+        in_shardings=(sharding,),
+        out_shardings=(sharding, replicated),
+    )
     abstract = jax.eval_shape(init, keys)
     abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, sharding)
     return Programs(init=init, chunk=chunk, abstract_state=abstract, keys=keys)
 
 
 # --- the host loop ----------------------------------------------------------------------
-LOG_COLUMNS = ("seed", "wall_clock_s", "env_steps", "iteration", "grad_updates", "steps_per_s",
-               "episodes", "episode_return", "episode_length", "termination_rate", "reward_mean",
-               "critic_loss", "actor_loss", "q_mean")
+LOG_COLUMNS = (
+    "seed",
+    "wall_clock_s",
+    "env_steps",
+    "iteration",
+    "grad_updates",
+    "steps_per_s",
+    "episodes",
+    "episode_return",
+    "episode_length",
+    "termination_rate",
+    "reward_mean",
+    "critic_loss",
+    "actor_loss",
+    "q_mean",
+)
 
 
 class CsvLog:
@@ -223,8 +262,7 @@ class CsvLog:
         rows = []
         if path.exists() and keep_until_env_steps is not None:
             with path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f)
-                        if int(float(r["env_steps"])) <= keep_until_env_steps]
+                rows = [r for r in csv.DictReader(f) if int(float(r["env_steps"])) <= keep_until_env_steps]
         self.file = path.open("w", newline="")
         self.writer = csv.DictWriter(self.file, self.columns, extrasaction="ignore")
         self.writer.writeheader()
@@ -233,8 +271,9 @@ class CsvLog:
 
     def write(self, row: Mapping[str, Any]) -> None:
         """One row; a non-finite number (a mean over no finished episode) is left empty."""
-        self.writer.writerow({k: "" if isinstance(v, (float, np.floating)) and not math.isfinite(v) else v
-                              for k, v in row.items()})
+        self.writer.writerow(
+            {k: "" if isinstance(v, (float, np.floating)) and not math.isfinite(v) else v for k, v in row.items()}
+        )
         self.file.flush()
 
     def close(self) -> None:
@@ -261,15 +300,16 @@ class Clock:
 
 def _start(programs: Programs, checkpoints, evaluation, resume: bool, resume_step: Optional[int]):
     """(state, host dict) of a fresh run, or of the checkpoint a resume continues from."""
-    if resume and checkpoints is not None and (checkpoints.latest_step() is not None
-                                               or resume_step is not None):
+    if resume and checkpoints is not None and (checkpoints.latest_step() is not None or resume_step is not None):
         abstract_selected = evaluation.abstract_selected(programs.abstract_state) if evaluation else None
-        restored = checkpoint_lib.restore(checkpoints, programs.abstract_state, abstract_selected,
-                                          resume_step, set_aside=True)
+        restored = checkpoint_lib.restore(
+            checkpoints, programs.abstract_state, abstract_selected, resume_step, set_aside=True
+        )
         if evaluation is not None:
             evaluation.restore(restored.host.get("evaluation", {}), restored.selected)
-        tqdm.tqdm.write(f"resumed at env step {restored.step}: log rows up to that step kept, "
-                        f"later ones (if any) dropped")
+        tqdm.tqdm.write(
+            f"resumed at env step {restored.step}: log rows up to that step kept, later ones (if any) dropped"
+        )
         return restored.state, restored.host
     if resume_step is not None:
         raise FileNotFoundError("resume_step given, but the run has no checkpoints")
@@ -284,8 +324,7 @@ def _checkpoint(checkpoints, state, clock: Clock, evaluation, chunks: int, num_e
         return
     if not bool(jax.device_get(jax_util.all_finite((state.learner, state.normalizer)))):
         return
-    host = {"wall_clock_s": clock(), "chunks": chunks,
-            "evaluation": evaluation.host_state() if evaluation else {}}
+    host = {"wall_clock_s": clock(), "chunks": chunks, "evaluation": evaluation.host_state() if evaluation else {}}
     selected = evaluation.selected_tree(state) if evaluation else None
     checkpoint_lib.save(checkpoints, int(np.asarray(state.iteration)[0]) * num_envs, state, host, selected)
 
@@ -296,14 +335,22 @@ def _log_chunk(log, scalars, bar, metrics, seconds: float, now: float, envs: int
     env_steps = int(metrics["iteration"][0]) * envs
     rate = iterations * envs * seeds / seconds
     for k in range(seeds):
-        row = {"seed": k, "wall_clock_s": round(now, 2), "env_steps": env_steps, "steps_per_s": rate,
-               **{c: float(metrics[c][k]) for c in LOG_COLUMNS[3:] if c in metrics}}
+        row = {
+            "seed": k,
+            "wall_clock_s": round(now, 2),
+            "env_steps": env_steps,
+            "steps_per_s": rate,
+            **{c: float(metrics[c][k]) for c in LOG_COLUMNS[3:] if c in metrics},
+        }
         row["iteration"] = int(metrics["iteration"][k])
         log.write(row)
         scalars.write("train", row, env_steps, seed=k)
-    bar.set_postfix(ret=f"{_mean_finite(metrics['episode_return']):.3g}",
-                    term=f"{_mean_finite(metrics['termination_rate']):.2f}", sps=f"{rate:.0f}",
-                    refresh=False)
+    bar.set_postfix(
+        ret=f"{_mean_finite(metrics['episode_return']):.3g}",
+        term=f"{_mean_finite(metrics['termination_rate']):.2f}",
+        sps=f"{rate:.0f}",
+        refresh=False,
+    )
     return env_steps
 
 
@@ -316,27 +363,39 @@ def _mean_finite(values) -> float:
 def _progress_bar(run: RunConfig, clock: Clock, env_steps: int, enabled: bool) -> tqdm.tqdm:
     """Over seconds where a time budget stops the run, else over env steps per seed."""
     if run.time_budget_s:
-        return tqdm.tqdm(total=int(run.time_budget_s), initial=int(clock()), unit="s",
-                         disable=not enabled, dynamic_ncols=True)
-    return tqdm.tqdm(total=run.total_env_steps, initial=env_steps, unit="step", disable=not enabled,
-                     dynamic_ncols=True)
+        return tqdm.tqdm(
+            total=int(run.time_budget_s), initial=int(clock()), unit="s", disable=not enabled, dynamic_ncols=True
+        )
+    return tqdm.tqdm(total=run.total_env_steps, initial=env_steps, unit="step", disable=not enabled, dynamic_ncols=True)
 
 
 def _done(run: RunConfig, clock: Clock, env_steps: int) -> bool:
-    return bool((run.total_env_steps and env_steps >= run.total_env_steps)
-                or (run.time_budget_s and clock() >= run.time_budget_s))
+    return bool(
+        (run.total_env_steps and env_steps >= run.total_env_steps)
+        or (run.time_budget_s and clock() >= run.time_budget_s)
+    )
 
 
-def train(env, config: td3_lib.TD3Config, run: RunConfig, out_dir, *, evaluation=None,
-          resume: bool = False, resume_step: Optional[int] = None, progress: bool = True,
-          on_chunk=None) -> Outcome:
+def train(
+    env,
+    config: td3_lib.TD3Config,
+    run: RunConfig,
+    out_dir,
+    *,
+    evaluation=None,
+    resume: bool = False,
+    resume_step: Optional[int] = None,
+    progress: bool = True,
+    on_chunk=None,
+) -> Outcome:
     """The host loop (module docstring) for any Brax-API env. `evaluation`: the periodic
     evaluation (lehpa_mjx.eval.selection.PaperEvaluation) or None; `on_chunk(env_steps)`
     after each chunk's log row (tests use it to interrupt)."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    checkpoints = (checkpoint_lib.manager(out_dir / "checkpoints", run.max_checkpoints)
-                   if run.checkpoint_every_chunks else None)
+    checkpoints = (
+        checkpoint_lib.manager(out_dir / "checkpoints", run.max_checkpoints) if run.checkpoint_every_chunks else None
+    )
     try:
         if not resume and checkpoints is not None and checkpoints.latest_step() is not None:
             raise ValueError(f"{out_dir} has checkpoints: resume it or use a fresh directory")
@@ -345,12 +404,17 @@ def train(env, config: td3_lib.TD3Config, run: RunConfig, out_dir, *, evaluation
         compiled_chunk = programs.compile_chunk(run.chunk_iterations)
         if evaluation is not None:
             evaluation.compile(programs.abstract_state, resume)
-        print("compiling the training step" + (", the evaluation sweep and the passive/oracle sweep"
-                                               if evaluation else "") + "...", flush=True)
+        print(
+            "compiling the training step"
+            + (", the evaluation sweep and the passive/oracle sweep" if evaluation else "")
+            + "...",
+            flush=True,
+        )
         state, host = _start(programs, checkpoints, evaluation, resume, resume_step)
         clock.before_s = host.get("wall_clock_s", 0.0)
-        return _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation,
-                     progress, on_chunk)
+        return _loop(
+            compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress, on_chunk
+        )
     finally:
         if checkpoints is not None:
             checkpoints.close()
@@ -370,12 +434,12 @@ def _live(state) -> bool:
     return state is not None and not any(x.is_deleted() for x in jax.tree.leaves(state))
 
 
-def _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress,
-          on_chunk):
+def _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress, on_chunk):
     """The chunks, then the final evaluation and checkpoint; returns the Outcome."""
     iteration = int(np.asarray(state.iteration)[0])
-    session = _Session(state, host.get("chunks", iteration // run.chunk_iterations),
-                       iteration * config.num_envs, trained=bool(host))
+    session = _Session(
+        state, host.get("chunks", iteration // run.chunk_iterations), iteration * config.num_envs, trained=bool(host)
+    )
     kept = session.env_steps if host else None  # a resume keeps the log up to its checkpoint
     # One TensorBoard writer for the log and the curve: two in one folder may pick the same
     # event file name (its time in seconds) and overwrite each other.
@@ -385,8 +449,9 @@ def _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints,
     bar = _progress_bar(run, clock, session.env_steps, progress)
     save = lambda: _checkpoint(checkpoints, session.state, clock, evaluation, session.chunks, config.num_envs)
     try:
-        stopped_by = _chunks(session, compiled_chunk, config, run, clock, (log, scalars, bar), save,
-                             evaluation, checkpoints, on_chunk)
+        stopped_by = _chunks(
+            session, compiled_chunk, config, run, clock, (log, scalars, bar), save, evaluation, checkpoints, on_chunk
+        )
     except KeyboardInterrupt:
         if not session.trained:  # still compiling the first chunk: nothing trained
             raise
@@ -410,8 +475,7 @@ def _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints,
     return Outcome(final, stopped_by, clock(), session.env_steps, final_evaluations)
 
 
-def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation, checkpoints,
-            on_chunk) -> str:
+def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation, checkpoints, on_chunk) -> str:
     """Runs chunks until the budget is spent; returns why it stopped."""
     log, scalars, bar = logs
     while not _done(run, clock, session.env_steps):
@@ -421,14 +485,17 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
         session.trained = True
         if np.any(metrics["nonfinite"]):
             last = checkpoints.latest_step() if checkpoints is not None else None
-            stopped_by = (f"non-finite parameters or metrics in seed(s) "
-                          f"{np.flatnonzero(metrics['nonfinite']).tolist()} in the chunk ending at env "
-                          f"step {int(metrics['iteration'][0]) * config.num_envs} (last good checkpoint: {last})")
+            stopped_by = (
+                f"non-finite parameters or metrics in seed(s) "
+                f"{np.flatnonzero(metrics['nonfinite']).tolist()} in the chunk ending at env "
+                f"step {int(metrics['iteration'][0]) * config.num_envs} (last good checkpoint: {last})"
+            )
             tqdm.tqdm.write(f"error: {stopped_by}")
             return stopped_by
         session.chunks += 1
-        session.env_steps = _log_chunk(log, scalars, bar, metrics, time.perf_counter() - t0, clock(),
-                                       config.num_envs, run.chunk_iterations)
+        session.env_steps = _log_chunk(
+            log, scalars, bar, metrics, time.perf_counter() - t0, clock(), config.num_envs, run.chunk_iterations
+        )
         bar.update((int(clock()) if run.time_budget_s else session.env_steps) - bar.n)
         if on_chunk is not None:
             on_chunk(session.env_steps)
@@ -440,9 +507,16 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
 
 
 # --- the E2EDRL run with the paper's evaluation -------------------------------------------
-def run(config: TrainConfig, out_dir, *, name: str = "custom", resume: bool = False,
-        resume_step: Optional[int] = None, progress: bool = True,
-        command: Optional[str] = None) -> dict:
+def run(
+    config: TrainConfig,
+    out_dir,
+    *,
+    name: str = "custom",
+    resume: bool = False,
+    resume_step: Optional[int] = None,
+    progress: bool = True,
+    command: Optional[str] = None,
+) -> dict:
     """Trains `config` on the E2EDRL env and writes out_dir (module docstring); returns
     summary.json's dict."""
     from lehpa_mjx.eval import selection  # the sweep's stack: only where a run evaluates
@@ -454,8 +528,16 @@ def run(config: TrainConfig, out_dir, *, name: str = "custom", resume: bool = Fa
         (out_dir / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
     env = env_lib.ExoEnv(config.env)
     evaluation = selection.PaperEvaluation(env, config, name)
-    outcome = train(env, config.td3, config.run, out_dir, evaluation=evaluation, resume=resume,
-                    resume_step=resume_step, progress=progress)
+    outcome = train(
+        env,
+        config.td3,
+        config.run,
+        out_dir,
+        evaluation=evaluation,
+        resume=resume,
+        resume_step=resume_step,
+        progress=progress,
+    )
     return evaluation.finish(out_dir, outcome)
 
 

@@ -114,7 +114,7 @@ def last_cycle(x, period_s: float, dt: float, cycles: int):
     """The last whole cycle of a per-substep signal (substep axis first)."""
     per = int(round(period_s / dt))
     stop = int(round(cycles * period_s / dt))
-    return x[stop - per: stop]
+    return x[stop - per : stop]
 
 
 def per_foot_bw(model: physics.CoupledModel, point_forces):
@@ -137,8 +137,9 @@ def on_grid(forces: FootForces, n: int = PHASE_GRID) -> FootForces:
     grid = np.arange(n) / n
     interp = lambda y: np.interp(grid, forces.phase, y, period=1.0)
     along = lambda a: np.stack([interp(a[:, k]) for k in range(a.shape[1])], 1)
-    return FootForces(grid, along(forces.vertical_bw), along(forces.horizontal_bw), interp(forces.com_accel_z),
-                      forces.weight_n)
+    return FootForces(
+        grid, along(forces.vertical_bw), along(forces.horizontal_bw), interp(forces.com_accel_z), forces.weight_n
+    )
 
 
 def stance_mask(vertical_bw, weight_n: float):
@@ -176,15 +177,18 @@ def grf_comparison(sim: FootForces, data: FootForces) -> dict:
         h_s, h_d = sim.horizontal_bw[:, k], data.horizontal_bw[:, k]
         out["feet"][foot] = {
             "vertical_r": _corr(sim.vertical_bw[:, k], data.vertical_bw[:, k]),
-            "peaks_sim": peaks_s, "peaks_measured": peaks_d,
+            "peaks_sim": peaks_s,
+            "peaks_measured": peaks_d,
             "peak_error": {p: peaks_s[p]["bw"] / peaks_d[p]["bw"] - 1 for p in ("first", "second")},
             "stance_fraction_sim": float(stance_s[:, k].mean()),
             "stance_fraction_measured": float(stance_d[:, k].mean()),
             "horizontal_r": _corr(h_s, h_d),
             "horizontal_peaks_sim": {"braking": float(h_s.min()), "propulsive": float(h_s.max())},
             "horizontal_peaks_measured": {"braking": float(h_d.min()), "propulsive": float(h_d.max())},
-            "horizontal_peak_error": {"braking": float(h_s.min() / h_d.min() - 1),
-                                      "propulsive": float(h_s.max() / h_d.max() - 1)},
+            "horizontal_peak_error": {
+                "braking": float(h_s.min() / h_d.min() - 1),
+                "propulsive": float(h_s.max() / h_d.max() - 1),
+            },
         }
     out["pair_max_bw_sim"] = float(sim.vertical_bw.sum(1).max())
     out["pair_max_bw_measured"] = float(data.vertical_bw.sum(1).max())
@@ -203,7 +207,7 @@ def oscillation(x, dt: float):
     flat = x.reshape(len(x), -1)
     mean = np.stack([np.convolve(flat[:, k], kernel, mode="same") for k in range(flat.shape[1])], 1)
     residual = (flat - mean)[w:-w]  # the ends see a partial window
-    return np.sqrt(np.mean(residual ** 2, axis=0)).reshape(x.shape[1:])
+    return np.sqrt(np.mean(residual**2, axis=0)).reshape(x.shape[1:])
 
 
 def alternation(x):
@@ -221,7 +225,7 @@ def touchdown_jumps(vertical_bw, weight_n: float, dt: float):
     jumps = []
     for k in range(vertical_bw.shape[1]):
         rises = np.flatnonzero(stance[1:, k] & ~stance[:-1, k]) + 1
-        steps = [np.abs(np.diff(vertical_bw[max(r - 2, 0): r + window, k])).max() for r in rises]
+        steps = [np.abs(np.diff(vertical_bw[max(r - 2, 0) : r + window, k])).max() for r in rises]
         jumps.append(max(steps) if steps else float("nan"))
     return np.asarray(jumps)
 
@@ -235,25 +239,29 @@ def substep_signals(model, infos, periods_s, cycles: int) -> list[dict]:
         run_vertical = per_foot_bw(model, info.contact_normal_n)
         vertical = cut(run_vertical)
         hei = cut(info.hei)
-        out.append({
-            "period_s": float(period),
-            "speed_kmh": float(constants.speed_kmh_from_period(period, model.wearer.stride_length_m)),
-            "oscillation_foot_bw": oscillation(vertical, model.dt).tolist(),
-            "oscillation_hei": dict(zip(constants.HEI_COMPONENTS, oscillation(hei, model.dt).tolist())),
-            "alternation_foot_bw": alternation(vertical).tolist(),
-            "alternation_hei": dict(zip(constants.HEI_COMPONENTS, alternation(hei).tolist())),
-            # touchdowns after the first cycle (the first one starts from the reset)
-            "touchdown_jump_bw": touchdown_jumps(run_vertical[int(round(period / model.dt)):],
-                                                 model.weight_n, model.dt).tolist(),
-            "hei_rms": dict(zip(constants.HEI_COMPONENTS, np.sqrt(np.mean(hei ** 2, 0)).tolist())),
-            "hei_max": dict(zip(constants.HEI_COMPONENTS, np.abs(hei).max(0).tolist())),
-            "grf_peak_bw": vertical.max(0).tolist(),
-        })
+        out.append(
+            {
+                "period_s": float(period),
+                "speed_kmh": float(constants.speed_kmh_from_period(period, model.wearer.stride_length_m)),
+                "oscillation_foot_bw": oscillation(vertical, model.dt).tolist(),
+                "oscillation_hei": dict(zip(constants.HEI_COMPONENTS, oscillation(hei, model.dt).tolist())),
+                "alternation_foot_bw": alternation(vertical).tolist(),
+                "alternation_hei": dict(zip(constants.HEI_COMPONENTS, alternation(hei).tolist())),
+                # touchdowns after the first cycle (the first one starts from the reset)
+                "touchdown_jump_bw": touchdown_jumps(
+                    run_vertical[int(round(period / model.dt)) :], model.weight_n, model.dt
+                ).tolist(),
+                "hei_rms": dict(zip(constants.HEI_COMPONENTS, np.sqrt(np.mean(hei**2, 0)).tolist())),
+                "hei_max": dict(zip(constants.HEI_COMPONENTS, np.abs(hei).max(0).tolist())),
+                "grf_peak_bw": vertical.max(0).tolist(),
+            }
+        )
     return out
 
 
-def controlled_oscillation(policy_spec: str, cycles: int = 2, speeds_kmh=constants.EVAL_SPEEDS_KMH,
-                           wearer=model_lib.Wearer()) -> dict:
+def controlled_oscillation(
+    policy_spec: str, cycles: int = 2, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=model_lib.Wearer()
+) -> dict:
     """The oscillation measures under the oracle and an exported policy (and passive
     mode, from the same starts), per substep over the eval sweep's measurement window:
     {controller: {"oscillation": [per speed {"foot_bw": (2,), "hei": {component: N}}],
@@ -262,17 +270,23 @@ def controlled_oscillation(policy_spec: str, cycles: int = 2, speeds_kmh=constan
 
     policy_fn, identity, env_dict = eval_cli.load_policy(policy_spec)
     model = physics.CoupledModel(wearer)
-    result = protocol.run_sweep(policy_fn, env_lib.EnvConfig.from_dict(env_dict), tuple(speeds_kmh), cycles,
-                                model=model)
+    result = protocol.run_sweep(
+        policy_fn, env_lib.EnvConfig.from_dict(env_dict), tuple(speeds_kmh), cycles, model=model
+    )
     substeps = result.hei.shape[2] // result.measured.shape[1]
     out = {"policy": identity, "speeds_kmh": list(speeds_kmh)}
     for k, name in enumerate(result.controllers):
         rows = []
         for i in range(len(speeds_kmh)):
             window = np.repeat(result.measured[i], substeps)
-            rows.append({"foot_bw": oscillation(result.grf_n[k, i][window] / model.weight_n, model.dt).tolist(),
-                         "hei": dict(zip(constants.HEI_COMPONENTS,
-                                         oscillation(result.hei[k, i][window], model.dt).tolist()))})
+            rows.append(
+                {
+                    "foot_bw": oscillation(result.grf_n[k, i][window] / model.weight_n, model.dt).tolist(),
+                    "hei": dict(
+                        zip(constants.HEI_COMPONENTS, oscillation(result.hei[k, i][window], model.dt).tolist())
+                    ),
+                }
+            )
         out[name] = {"oscillation": rows, "terminated": result.terminated[k].tolist()}
     return out
 
@@ -284,14 +298,16 @@ def dt_table(coarse: list, fine: list) -> list:
     rows = []
     for c, f in zip(coarse, fine):
         rel = lambda a, b: {k: b[k] / a[k] - 1 for k in a}
-        rows.append({
-            "speed_kmh": c["speed_kmh"],
-            "hei_rms_change": rel(c["hei_rms"], f["hei_rms"]),
-            "hei_max_change": rel(c["hei_max"], f["hei_max"]),
-            "grf_peak_change": [fp / cp - 1 for cp, fp in zip(c["grf_peak_bw"], f["grf_peak_bw"])],
-            "oscillation_hei_max": [max(c["oscillation_hei"].values()), max(f["oscillation_hei"].values())],
-            "oscillation_foot_bw_max": [max(c["oscillation_foot_bw"]), max(f["oscillation_foot_bw"])],
-        })
+        rows.append(
+            {
+                "speed_kmh": c["speed_kmh"],
+                "hei_rms_change": rel(c["hei_rms"], f["hei_rms"]),
+                "hei_max_change": rel(c["hei_max"], f["hei_max"]),
+                "grf_peak_change": [fp / cp - 1 for cp, fp in zip(c["grf_peak_bw"], f["grf_peak_bw"])],
+                "oscillation_hei_max": [max(c["oscillation_hei"].values()), max(f["oscillation_hei"].values())],
+                "oscillation_foot_bw_max": [max(c["oscillation_foot_bw"]), max(f["oscillation_foot_bw"])],
+            }
+        )
     return rows
 
 
@@ -303,8 +319,13 @@ def sole_heights(wearer=model_lib.Wearer(), exo=model_lib.ExoDesign(), n_phase: 
     angles = np.asarray(gait.angles_at_phase(series, jnp.asarray(phase, jnp.float32)), np.float64)
     m = model_lib.exo_spec(wearer, exo).compile()
     d = mujoco.MjData(m)
-    ids = [[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"exo_contact_{side}_{k}")
-            for k in range(exo.contact_points_per_foot)] for side in constants.SIDES]
+    ids = [
+        [
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"exo_contact_{side}_{k}")
+            for k in range(exo.contact_points_per_foot)
+        ]
+        for side in constants.SIDES
+    ]
     low = np.zeros((n_phase, 2))
     for i in range(n_phase):
         d.qpos[:] = 0.0
@@ -322,8 +343,7 @@ def data_double_support(phase):
     return right & left
 
 
-def simulated_sole_heights(model: physics.CoupledModel, info, period_s: float, cycles: int,
-                           n_phase: int = PHASE_GRID):
+def simulated_sole_heights(model: physics.CoupledModel, info, period_s: float, cycles: int, n_phase: int = PHASE_GRID):
     """Lowest contact point of each exo foot over the last simulated cycle, world z
     (n_phase, 2) m, on the phase grid, from one environment's per-substep info."""
     z = last_cycle(np.asarray(info.contact_z), period_s, model.dt, cycles)
@@ -375,9 +395,10 @@ def check_bounds(report: dict) -> dict:
         values["controlled_oscillation_foot_bw"] = max(max(r["foot_bw"]) for r in rows)
         values["controlled_oscillation_hei_n"] = max(max(r["hei"].values()) for r in rows)
     at_least = {"vertical_r", "double_support_fraction", "horizontal_r"}
-    return {k: {"value": float(v), "limit": BOUNDS[k],
-                "holds": bool(v >= BOUNDS[k] if k in at_least else v <= BOUNDS[k])}
-            for k, v in values.items()}
+    return {
+        k: {"value": float(v), "limit": BOUNDS[k], "holds": bool(v >= BOUNDS[k] if k in at_least else v <= BOUNDS[k])}
+        for k, v in values.items()
+    }
 
 
 # --- figures ------------------------------------------------------------------------
@@ -395,10 +416,12 @@ def plot_grf(path, sim: FootForces, data: FootForces):
     fig = Figure(figsize=(11, 7.5))
     axes = fig.subplots(2, 1, sharex=True)
     for k, (foot, color) in enumerate((("right", "tab:green"), ("left", "tab:red"))):
-        axes[0].plot(100 * sim.phase, sim.vertical_bw[:, k], color=color, lw=1.2,
-                     label=f"{foot}, simulated (every substep)")
-        axes[0].plot(100 * data.phase, data.vertical_bw[:, k], color=color, ls="--", lw=1.5,
-                     label=f"{foot}, subject01 measured")
+        axes[0].plot(
+            100 * sim.phase, sim.vertical_bw[:, k], color=color, lw=1.2, label=f"{foot}, simulated (every substep)"
+        )
+        axes[0].plot(
+            100 * data.phase, data.vertical_bw[:, k], color=color, ls="--", lw=1.5, label=f"{foot}, subject01 measured"
+        )
         axes[1].plot(100 * sim.phase, sim.horizontal_bw[:, k], color=color, lw=1.2)
         axes[1].plot(100 * data.phase, data.horizontal_bw[:, k], color=color, ls="--", lw=1.5)
     axes[0].set_ylabel("vertical GRF [body weights]")
@@ -407,8 +430,11 @@ def plot_grf(path, sim: FootForces, data: FootForces):
     axes[0].legend(fontsize=8, ncol=2)
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.suptitle("Passive mode at subject01's stride period: exo-foot GRF (simulated, over the pair's weight) "
-                 "against subject01's (over its weight)", fontsize=10)
+    fig.suptitle(
+        "Passive mode at subject01's stride period: exo-foot GRF (simulated, over the pair's weight) "
+        "against subject01's (over its weight)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -452,16 +478,28 @@ def plot_geometry(path, simulated, wearer=model_lib.Wearer()):
     ax = fig.subplots()
     for k, (side, color) in enumerate((("right", "tab:green"), ("left", "tab:red"))):
         ax.plot(100 * sim_phase, 100 * sim_low[:, k], color=color, label=f"{side} foot, simulated (world z)")
-        ax.plot(100 * phase, 100 * (low[:, k] - low.min()), color=color, ls="--",
-                label=f"{side} foot, wearer's pose (relative to the hip, shifted)")
-    ax.fill_between(100 * phase, 100 * min(sim_low.min(), 0.0), 100 * (low.max() - low.min()), where=ds,
-                    color="0.9", label="data's double support")
+        ax.plot(
+            100 * phase,
+            100 * (low[:, k] - low.min()),
+            color=color,
+            ls="--",
+            label=f"{side} foot, wearer's pose (relative to the hip, shifted)",
+        )
+    ax.fill_between(
+        100 * phase,
+        100 * min(sim_low.min(), 0.0),
+        100 * (low.max() - low.min()),
+        where=ds,
+        color="0.9",
+        label="data's double support",
+    )
     _over_cycle(fig, ax, "lowest sole point [cm]", path)
 
 
 # --- the whole validation -----------------------------------------------------------
-def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=model_lib.Wearer(),
-        policy_spec: str = "") -> dict:
+def run(
+    out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=model_lib.Wearer(), policy_spec: str = ""
+) -> dict:
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.time()
@@ -480,8 +518,11 @@ def run(out_dir, cycles: int = 4, speeds_kmh=constants.EVAL_SPEEDS_KMH, wearer=m
         "natural_period_s": natural,
         "natural_speed_kmh": constants.speed_kmh_from_period(natural, wearer.stride_length_m),
         "stride_length_m": wearer.stride_length_m,
-        "simulated_stride_m": float(np.mean(np.diff(natural_info.contact_x[:, 0][
-            [int(round(k * natural / model.dt)) for k in range(1, cycles)]]))),
+        "simulated_stride_m": float(
+            np.mean(
+                np.diff(natural_info.contact_x[:, 0][[int(round(k * natural / model.dt)) for k in range(1, cycles)]])
+            )
+        ),
         "cycles": cycles,
         "grf": grf_comparison(sim, data),
         "substeps_natural": substep_signals(model, jax.tree.map(lambda x: x[:1], infos), [natural], cycles)[0],
@@ -506,8 +547,11 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=pathlib.Path, required=True)
     parser.add_argument("--cycles", type=int, default=4, help="gait cycles per run; the last is measured")
-    parser.add_argument("--policy", default="", help="an exported policy dir: also measure the oscillation "
-                                                     "under it and the oracle (the eval sweep)")
+    parser.add_argument(
+        "--policy",
+        default="",
+        help="an exported policy dir: also measure the oscillation under it and the oracle (the eval sweep)",
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     if args.policy and not (pathlib.Path(args.policy) / policy_numpy.MANIFEST_NAME).is_file():

@@ -25,8 +25,7 @@ from lehpa_mjx import training
 # Paper Table 3, written out here on purpose (not read from constants).
 TABLE3_W = {"back": 0.4, "thigh": 0.15, "shank": 0.15}
 TABLE3_K = {"T_pitch": 0.5, "F_S": 0.25, "F_V": 0.25, "F_n": 0.75, "F_t": 0.25}
-TABLE3_DELTA = {"T_pitch": 4.5, "F_S": 250.0, "F_V": 300.0, "F_nT": 150.0, "F_tT": 50.0,
-                "F_nS": 60.0, "F_tS": 6.0}
+TABLE3_DELTA = {"T_pitch": 4.5, "F_S": 250.0, "F_V": 300.0, "F_nT": 150.0, "F_tT": 50.0, "F_nS": 60.0, "F_tS": 6.0}
 SHORT_HORIZON_STEPS = 3
 
 
@@ -76,7 +75,8 @@ def start(env):
 # --- reward --------------------------------------------------------------------------
 def test_reward_matches_hand_computation_with_table3():
     paper_delta = [TABLE3_DELTA[k] for k in ("T_pitch", "F_S", "F_V")] + [
-        TABLE3_DELTA[k] for _ in range(2) for k in ("F_nT", "F_tT", "F_nS", "F_tS")]
+        TABLE3_DELTA[k] for _ in range(2) for k in ("F_nT", "F_tT", "F_nS", "F_tS")
+    ]
     np.testing.assert_allclose(env_lib.load_delta("paper"), paper_delta)
     # Half of Delta on the back and right leg, zero on the left leg:
     hei = [0.5 * d for d in paper_delta[:7]] + [0.0] * 4
@@ -88,7 +88,8 @@ def test_reward_matches_hand_computation_with_table3():
     for _ in range(5):
         hei = (rng.normal(size=11) * np.asarray(paper_delta)).tolist()
         assert float(env_lib.reward(jnp.asarray(hei), paper_delta)) == pytest.approx(
-            hand_reward(hei, paper_delta), rel=1e-5)
+            hand_reward(hei, paper_delta), rel=1e-5
+        )
     local = env_lib.local_rewards(jnp.zeros(11), paper_delta)
     np.testing.assert_allclose(local, np.ones(5))
     assert float(env_lib.reward(jnp.zeros(11), paper_delta)) == pytest.approx(1.0)
@@ -100,8 +101,9 @@ def test_measured_delta_is_the_passive_runs_and_ships_with_the_models(tmp_path):
     assert constants.DELTA_MEASURED_JSON.parent == constants.MODELS_DIR
     measured = json.loads((constants.RESULTS_DIR / "passive" / "passive.json").read_text())["delta_measured"]
     assert json.loads(constants.DELTA_MEASURED_JSON.read_text())["delta_measured"] == measured
-    np.testing.assert_allclose(env_lib.load_delta("measured"),
-                               [measured[c] for c in constants.HEI_COMPONENTS], rtol=1e-6)
+    np.testing.assert_allclose(
+        env_lib.load_delta("measured"), [measured[c] for c in constants.HEI_COMPONENTS], rtol=1e-6
+    )
     with pytest.raises(FileNotFoundError, match="lehpa_mjx.sim.passive"):
         env_lib.load_delta("measured", tmp_path / "missing.json")
     bad = tmp_path / "bad.json"
@@ -173,8 +175,7 @@ def test_early_termination_is_not_a_truncation(jit_step, start, what):
         phys = phys.replace(human_root_pos=phys.human_root_pos + jnp.array([0.0, 1.0]))
     else:
         phys = phys.replace(exo_qvel=phys.exo_qvel.at[3].set(jnp.nan))
-    state = jit_step(start.replace(pipeline_state=start.pipeline_state.replace(physics=phys)),
-                     jnp.zeros(4))
+    state = jit_step(start.replace(pipeline_state=start.pipeline_state.replace(physics=phys)), jnp.zeros(4))
     assert float(state.done) == 1.0
     assert float(state.info["truncation"]) == 0.0
     assert float(state.metrics["termination"]) == 1.0
@@ -203,8 +204,9 @@ def test_action_is_clipped_and_torque_limited(env, jit_step, start):
     np.testing.assert_allclose(big.pipeline_state.filtered_target, target, rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(big.pipeline_state.previous_target, big.pipeline_state.filtered_target)
     # The ramp starts at the previous step's target: from another start the torques differ.
-    elsewhere = start.replace(pipeline_state=start.pipeline_state.replace(
-        previous_target=theta0 + jnp.array([0.2, 0.0, 0.0, 0.0])))
+    elsewhere = start.replace(
+        pipeline_state=start.pipeline_state.replace(previous_target=theta0 + jnp.array([0.2, 0.0, 0.0, 0.0]))
+    )
     moved = jit_step(elsewhere, jnp.full(4, 0.01, jnp.float32))
     assert abs(float(moved.metrics["max_abs_torque_nm"]) - float(small.metrics["max_abs_torque_nm"])) > 2.0
     np.testing.assert_allclose(moved.pipeline_state.filtered_target, theta0 + 0.01, rtol=1e-6, atol=1e-6)
@@ -241,17 +243,19 @@ def test_observation_history_and_previous_action(env, model, jit_step, start):
 
 def _rollout_fn(env, policy, n_steps):
     """Jitted: states (batched) -> per-step metrics, ignoring done (no auto-reset)."""
+
     def run(state):
         def body(s, _):
             s = jax.vmap(env.step)(s, policy(s))
             return s, (s.metrics["hei_abs_mean"], s.metrics["joint_error_rad"], s.metrics["termination"])
+
         return jax.lax.scan(body, state, None, length=n_steps)[1]
+
     return jax.jit(run)
 
 
 def test_oracle_tracks_the_human_better_than_passive(env, model):
-    starts = jax.jit(jax.vmap(env.reset_to))(jnp.array([0.0, 0.25, 0.5, 0.75]),
-                                              jnp.array([0.8, 1.0, 1.2, 1.39]))
+    starts = jax.jit(jax.vmap(env.reset_to))(jnp.array([0.0, 0.25, 0.5, 0.75]), jnp.array([0.8, 1.0, 1.2, 1.39]))
     before = CountingEnv.step_traces
     oracle_run = _rollout_fn(env, env.oracle_policy, 25)  # 1 s
     oracle = oracle_run(starts)
@@ -272,8 +276,15 @@ def test_td3_improves_over_random_warmup(model):
     termination rate after ~9k env steps beat those of the random warm-up."""
     CountingEnv.step_traces = 0
     env = CountingEnv(env_lib.EnvConfig(), model)
-    config = td3.TD3Config(num_envs=16, batch_size=128, buffer_capacity=20_000, warmup_steps=800,
-                           grad_updates_per_step=4, actor_hidden=(64, 64), critic_hidden=(64, 64))
+    config = td3.TD3Config(
+        num_envs=16,
+        batch_size=128,
+        buffer_capacity=20_000,
+        warmup_steps=800,
+        grad_updates_per_step=4,
+        actor_hidden=(64, 64),
+        critic_hidden=(64, 64),
+    )
     learner = td3.make_train(env, config)
     ts = learner.init(jax.random.key(0))
     ts, warmup = learner.train_chunk(ts, 50)  # all random actions
@@ -290,7 +301,9 @@ def test_td3_improves_over_random_warmup(model):
     # three chunks, averaged against chunk-to-chunk noise, must beat it.
     final_reward = np.mean([float(m["reward_mean"]) for m in late[-3:]])
     assert final_reward > float(warmup["reward_mean"]) + 0.05, (
-        warmup["reward_mean"], [float(m["reward_mean"]) for m in late])
+        warmup["reward_mean"],
+        [float(m["reward_mean"]) for m in late],
+    )
     assert sum(terminations(m) for m in late[-3:]) < terminations(warmup)
 
 
@@ -303,11 +316,22 @@ def test_brax_ppo_runs_on_the_env(model):
     assert episode_length == 125 and not env.config.time_limit and env.config.normalized_actions
     progress = []
     make_policy, params, metrics = ppo.train(
-        environment=env, num_timesteps=64, episode_length=6, num_envs=4, unroll_length=4,
-        batch_size=4, num_minibatches=2, num_updates_per_batch=1, num_evals=1, run_evals=False,
-        network_factory=functools.partial(ppo_networks.make_ppo_networks,
-                                          policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,)),
-        progress_fn=lambda step, m: progress.append((step, m)), seed=0)
+        environment=env,
+        num_timesteps=64,
+        episode_length=6,
+        num_envs=4,
+        unroll_length=4,
+        batch_size=4,
+        num_minibatches=2,
+        num_updates_per_batch=1,
+        num_evals=1,
+        run_evals=False,
+        network_factory=functools.partial(
+            ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,)
+        ),
+        progress_fn=lambda step, m: progress.append((step, m)),
+        seed=0,
+    )
     assert progress and progress[-1][0] >= 64
     for v in jax.tree.leaves(params):
         assert np.all(np.isfinite(np.asarray(v)))

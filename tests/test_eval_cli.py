@@ -20,8 +20,16 @@ def oracle_report(tmp_path_factory):
 
 def test_report_has_every_key_and_figure(oracle_report):
     out, report = oracle_report
-    for key in ("global_ratio", "global_ratio_both_legs", "speeds_kmh", "terminated", "policy", "config",
-                "components", "oracle_global_ratio"):
+    for key in (
+        "global_ratio",
+        "global_ratio_both_legs",
+        "speeds_kmh",
+        "terminated",
+        "policy",
+        "config",
+        "components",
+        "oracle_global_ratio",
+    ):
         assert key in report
     assert report["speeds_kmh"] == list(constants.EVAL_SPEEDS_KMH)
     for name in constants.HEI_COMPONENTS:
@@ -30,8 +38,14 @@ def test_report_has_every_key_and_figure(oracle_report):
             assert len(c[key]) == len(constants.EVAL_SPEEDS_KMH)
         assert np.isfinite(c["weighted_ratio"])
         assert all(r > 0 for r in c["rms_passive"])
-    for png in ("rms_back.png", "rms_right_thigh.png", "rms_right_shank.png", "ratios.png",
-                "hei_over_cycle.png", "joint_angles_over_cycle.png"):
+    for png in (
+        "rms_back.png",
+        "rms_right_thigh.png",
+        "rms_right_shank.png",
+        "ratios.png",
+        "hei_over_cycle.png",
+        "joint_angles_over_cycle.png",
+    ):
         assert (out / png).stat().st_size > 10_000
     assert "0.65" in (out / "table.md").read_text()
     # The oracle tracks the wearer: it must beat passive mode overall.

@@ -26,6 +26,7 @@ def _paper_per_speed():  # (n_speeds, 7)
 
 # --- Eq. (6) -------------------------------------------------------------------
 
+
 def test_rms_of_sine_over_whole_periods_is_amplitude_over_sqrt2():
     amplitude, periods, samples_per_period = 3.0, 5, 80
     t = np.arange(periods * samples_per_period) / samples_per_period  # [0, 5) periods
@@ -49,6 +50,7 @@ def test_rms_hand_computed_four_samples_and_axis():
 
 def test_metrics_chain_is_jittable():
     """Eq. (6)-(9) from force histories under one jit: (n_speeds, n_samples, n_hei) -> lambda*."""
+
     def chain(policy, passive):
         ratios = metrics.normalised_ratio(metrics.rms(policy, axis=1), metrics.rms(passive, axis=1))
         weighted = metrics.weighted_ratio(ratios, axis=0)  # (n_hei,)
@@ -61,6 +63,7 @@ def test_metrics_chain_is_jittable():
 
 
 # --- Eq. (7), (8) --------------------------------------------------------------
+
 
 def test_normalised_ratio_hand_numbers():
     np.testing.assert_allclose(metrics.normalised_ratio([2.0, 3.0], [4.0, 2.0]), [0.5, 1.5])
@@ -83,6 +86,7 @@ def test_weighted_ratio_validates_mu():
 
 
 # --- Eq. (9), (10) against the paper's Table 4 ------------------------------------
+
 
 def test_left_leg_mirror_map():
     assert metrics.LEFT_TO_RIGHT == {"F_nLT": "F_nRT", "F_tLT": "F_tRT", "F_nLS": "F_nRS", "F_tLS": "F_tRS"}
@@ -143,6 +147,7 @@ def test_both_legs_differs_from_right_when_left_leg_differs():
 
 # --- summary -----------------------------------------------------------------------
 
+
 def _rms_passive(seed=0):
     return np.random.default_rng(seed).uniform(1.0, 80.0, (N_SPEEDS, N_HEI))
 
@@ -164,8 +169,9 @@ def test_summary_reproduces_paper_from_table4_ratios():
     ratios[:, : len(metrics.TABLE4_COMPONENTS)] = _paper_per_speed()
     summary = metrics.summarise(passive * ratios, passive)
     for k, name in enumerate(metrics.TABLE4_COMPONENTS):
-        np.testing.assert_allclose(summary["components"][name]["ratio"], constants.PAPER_TABLE4[name][:N_SPEEDS],
-                                   rtol=1e-5)
+        np.testing.assert_allclose(
+            summary["components"][name]["ratio"], constants.PAPER_TABLE4[name][:N_SPEEDS], rtol=1e-5
+        )
     assert abs(summary["global_ratio"] - constants.PAPER_GLOBAL_RATIO) <= 0.005
     assert summary["global_ratio_both_legs"] != pytest.approx(summary["global_ratio"], abs=1e-3)
 
@@ -179,8 +185,16 @@ def test_summary_validates_shapes():
 
 # --- report -------------------------------------------------------------------------
 
-REPORT_KEYS = ("global_ratio", "global_ratio_both_legs", "speeds_kmh", "terminated", "policy", "config",
-               "components", "all_speeds_completed")
+REPORT_KEYS = (
+    "global_ratio",
+    "global_ratio_both_legs",
+    "speeds_kmh",
+    "terminated",
+    "policy",
+    "config",
+    "components",
+    "all_speeds_completed",
+)
 COMPONENT_KEYS = ("rms_policy", "rms_passive", "ratio", "weighted_ratio")
 FIGURES = ("rms_back.png", "rms_right_thigh.png", "rms_right_shank.png", "ratios.png")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -196,8 +210,13 @@ def test_report_files(tmp_path):
     ratios = np.ones((N_SPEEDS, N_HEI))
     ratios[:, : len(metrics.TABLE4_COMPONENTS)] = _paper_per_speed()
     terminated = [False, False, False, True, False]
-    summary = metrics.summarise(passive * ratios, passive, terminated=terminated,
-                                policy={"name": "test", "checkpoint": "none"}, config={"cycles": 5})
+    summary = metrics.summarise(
+        passive * ratios,
+        passive,
+        terminated=terminated,
+        policy={"name": "test", "checkpoint": "none"},
+        config={"cycles": 5},
+    )
     paths = report.write_report(tmp_path, summary)
 
     data = json.loads((tmp_path / "report.json").read_text())
@@ -236,9 +255,14 @@ def test_completed_run_table_has_no_failure_mark(tmp_path):
 
 def test_cycle_plots(tmp_path):
     phase = np.linspace(0.0, 1.0, 50, endpoint=False)
-    forces = {c: a * np.sin(2 * np.pi * phase)[:, None] * np.ones(N_HEI) for c, a in
-              (("passive", 50.0), ("oracle", 5.0), ("policy", 20.0))}
+    forces = {
+        c: a * np.sin(2 * np.pi * phase)[:, None] * np.ones(N_HEI)
+        for c, a in (("passive", 50.0), ("oracle", 5.0), ("policy", 20.0))
+    }
     _assert_png(report.plot_hei_over_cycle(tmp_path / "hei.png", phase, forces))
     angles = 0.5 * np.sin(2 * np.pi * phase)[:, None] * np.ones(4)
-    _assert_png(report.plot_joint_angles_over_cycle(tmp_path / "angles.png", phase, angles * 1.1, angles,
-                                                    constants.ACTION_JOINTS))
+    _assert_png(
+        report.plot_joint_angles_over_cycle(
+            tmp_path / "angles.png", phase, angles * 1.1, angles, constants.ACTION_JOINTS
+        )
+    )

@@ -57,12 +57,27 @@ def _rows(path):
 
 def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
     """Two seeds, two chunks, the paper's sweep after each and at the end, the exports."""
-    config = training.TrainConfig.from_dict({
-        "env": {"delta": "paper", "reward_hei": "rms"},
-        "td3": {"num_envs": 4, "batch_size": 32, "buffer_capacity": 4096, "warmup_steps": 8,
-                "actor_hidden": [32, 32], "critic_hidden": [32, 32]},
-        "run": {"chunk_iterations": 4, "seeds": 2, "total_env_steps": 32, "eval_every_chunks": 1,
-                "eval_cycles": 1, "checkpoint_every_chunks": 2}})
+    config = training.TrainConfig.from_dict(
+        {
+            "env": {"delta": "paper", "reward_hei": "rms"},
+            "td3": {
+                "num_envs": 4,
+                "batch_size": 32,
+                "buffer_capacity": 4096,
+                "warmup_steps": 8,
+                "actor_hidden": [32, 32],
+                "critic_hidden": [32, 32],
+            },
+            "run": {
+                "chunk_iterations": 4,
+                "seeds": 2,
+                "total_env_steps": 32,
+                "eval_every_chunks": 1,
+                "eval_cycles": 1,
+                "checkpoint_every_chunks": 2,
+            },
+        }
+    )
     summary = training.run(config, tmp_path, name="smoke", progress=False)
     assert summary["stopped_by"] == "budget" and summary["env_steps_per_seed"] == 32
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["32"]
@@ -79,8 +94,14 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
     assert all(np.isfinite(lam)) and summary["oracle_global_ratio"] < 1.0
     for k in range(2):  # the selected snapshot is the best of the three
         rows = [r for r in curve if int(r["seed"]) == k]
-        best = max(rows, key=lambda r: (r["best_targets_met"] == "True", r["all_speeds_completed"] == "True",
-                                        -float(r["global_ratio"])))
+        best = max(
+            rows,
+            key=lambda r: (
+                r["best_targets_met"] == "True",
+                r["all_speeds_completed"] == "True",
+                -float(r["global_ratio"]),
+            ),
+        )
         assert summary["selected"]["global_ratio"]["values"][k] == pytest.approx(float(best["global_ratio"]))
         assert summary["selected_env_steps"][k] == int(best["env_steps"])
     # TensorBoard beside log.csv: the same numbers, per seed, at the env step.
@@ -122,8 +143,10 @@ def test_the_selection_survives_a_checkpoint(tmp_path):
     baseline = (passive, 0.5 * passive, np.zeros(N_SPEEDS, bool))
 
     def params(scale):  # two seeds' actor and normaliser, stacked
-        return types.SimpleNamespace(learner=types.SimpleNamespace(actor_params={"w": scale * np.ones((2, 3))}),
-                                     normalizer={"mean": scale * np.ones((2, 25))})
+        return types.SimpleNamespace(
+            learner=types.SimpleNamespace(actor_params={"w": scale * np.ones((2, 3))}),
+            normalizer={"mean": scale * np.ones((2, 25))},
+        )
 
     def evaluation_with_log():
         ev = selection.PaperEvaluation(env, config, "x")
@@ -151,12 +174,25 @@ def test_the_selection_survives_a_checkpoint(tmp_path):
 def test_scalar_log_keeps_curves_only(tmp_path):
     """lehpa_mjx.train's rows: finite numbers become scalars; steps, clocks, nan and text do not."""
     log = tensorboard_log.ScalarLog(tmp_path)
-    log.write("train", {"env_steps": 64, "wall_time_s": 1.5, "episode_return": float("nan"),
-                        "termination_rate": 0.25, "critic_loss": 3.0, "note": "x"}, step=64)
+    log.write(
+        "train",
+        {
+            "env_steps": 64,
+            "wall_time_s": 1.5,
+            "episode_return": float("nan"),
+            "termination_rate": 0.25,
+            "critic_loss": 3.0,
+            "note": "x",
+        },
+        step=64,
+    )
     log.write("train", {"env_steps": 128, "episode_return": 12.5, "termination_rate": 0.0}, step=128)
     log.write("eval", {"eval_return": 100.0, "global_ratio": 0.5}, step=128)
     log.close()
     assert tensorboard_log.read_scalars(tmp_path) == {
-        "train/termination_rate": [(64, 0.25), (128, 0.0)], "train/critic_loss": [(64, 3.0)],
-        "train/episode_return": [(128, 12.5)], "eval/eval_return": [(128, 100.0)],
-        "eval/lambda_star": [(128, 0.5)]}
+        "train/termination_rate": [(64, 0.25), (128, 0.0)],
+        "train/critic_loss": [(64, 3.0)],
+        "train/episode_return": [(128, 12.5)],
+        "eval/eval_return": [(128, 100.0)],
+        "eval/lambda_star": [(128, 0.5)],
+    }

@@ -52,15 +52,20 @@ def exported(tmp_path_factory):
     """A run directory of the loop before lehpa_mjx.training (policy/ + config.json), exported."""
     config, networks, params, normalizer = _policy(seed=0)
     run_dir = tmp_path_factory.mktemp("run")
-    state = types.SimpleNamespace(learner=types.SimpleNamespace(actor_params=params),
-                                  normalizer=normalizer)
+    state = types.SimpleNamespace(learner=types.SimpleNamespace(actor_params=params), normalizer=normalizer)
     checkpoint.export_policy(run_dir / "policy", state)
     (run_dir / "config.json").write_text(json.dumps(config.to_dict()))
     out = tmp_path_factory.mktemp("exported")
     manifest = export.export(run_dir, out)
-    return types.SimpleNamespace(config=config, networks=networks, params=params,
-                                 normalizer=normalizer, run_dir=run_dir, out=out,
-                                 manifest=manifest)
+    return types.SimpleNamespace(
+        config=config,
+        networks=networks,
+        params=params,
+        normalizer=normalizer,
+        run_dir=run_dir,
+        out=out,
+        manifest=manifest,
+    )
 
 
 def _reference(e, obs):
@@ -79,8 +84,7 @@ def test_actions_agree_training_numpy_and_jax_export(exported):
     np.testing.assert_allclose(flat(obs[3]), reference[3], atol=ATOL, rtol=0)  # (25,)
     assert flat(obs[3]).shape == (ACT,)
     for batch in (obs[:1], obs):  # batch sizes 1 and 7 through one exported function
-        np.testing.assert_allclose(np.asarray(jax_policy.call(batch)), reference[:len(batch)],
-                                   atol=ATOL, rtol=0)
+        np.testing.assert_allclose(np.asarray(jax_policy.call(batch)), reference[: len(batch)], atol=ATOL, rtol=0)
     np.testing.assert_allclose(np.asarray(jax_policy(obs[3])), reference[3], atol=ATOL, rtol=0)
     assert jax_policy.exported.in_avals[0].shape[0] != 1  # the batch dimension is symbolic
     with pytest.raises(ValueError, match="obs must be"):
@@ -99,26 +103,45 @@ def test_bin_order_and_manifest(exported):
     assert m == json.loads((exported.out / "policy.json").read_text())
     assert m["format_version"] == export.FORMAT_VERSION
     names = [t["name"] for t in m["tensors"]]
-    assert names == ["obs_mean", "obs_std", "obs_clip", "hidden_0/kernel", "hidden_0/bias",
-                     "hidden_1/kernel", "hidden_1/bias", "out/kernel", "out/bias"]
+    assert names == [
+        "obs_mean",
+        "obs_std",
+        "obs_clip",
+        "hidden_0/kernel",
+        "hidden_0/bias",
+        "hidden_1/kernel",
+        "hidden_1/bias",
+        "out/kernel",
+        "out/bias",
+    ]
     offsets = np.cumsum([0] + [t["size"] for t in m["tensors"]])
     assert [t["offset"] for t in m["tensors"]] == offsets[:-1].tolist()
     assert m["num_elements"] == offsets[-1]
     raw = np.fromfile(exported.out / "policy.bin", dtype="<f4")
     assert raw.size == m["num_elements"]
     p = exported.params["params"]
-    for t, expected in zip(m["tensors"][3:], [p["hidden_0"]["kernel"], p["hidden_0"]["bias"],
-                                              p["hidden_1"]["kernel"], p["hidden_1"]["bias"],
-                                              p["out"]["kernel"], p["out"]["bias"]]):
+    for t, expected in zip(
+        m["tensors"][3:],
+        [
+            p["hidden_0"]["kernel"],
+            p["hidden_0"]["bias"],
+            p["hidden_1"]["kernel"],
+            p["hidden_1"]["bias"],
+            p["out"]["kernel"],
+            p["out"]["bias"],
+        ],
+    ):
         assert t["shape"] == list(expected.shape)
         np.testing.assert_array_equal(
-            raw[t["offset"]:t["offset"] + t["size"]].reshape(t["shape"]), np.asarray(expected))
+            raw[t["offset"] : t["offset"] + t["size"]].reshape(t["shape"]), np.asarray(expected)
+        )
     assert m["activations"] == ["relu", "relu", "tanh"]
     assert [layer["name"] for layer in m["layers"]] == ["hidden_0", "hidden_1", "out"]
     assert m["action_scale"] == pytest.approx(constants.ACTION_SCALE_RAD, rel=1e-12)
     assert m["action_joints"] == list(constants.ACTION_JOINTS)
     assert [(o["name"], o["unit"]) for o in m["observations"]] == list(
-        zip(constants.OBSERVATION_NAMES, constants.OBSERVATION_UNITS))
+        zip(constants.OBSERVATION_NAMES, constants.OBSERVATION_UNITS)
+    )
     assert m["sha256"] == policy_numpy.sha256_file(exported.out / "policy.bin")
     assert m["training_config"] == exported.config.to_dict()
     assert m["source"]["kind"] == "policy"
@@ -179,12 +202,24 @@ def test_checkpoint_directory_of_a_train_run(tmp_path):
 
     def state(params, normalizer):
         learner_state = learner.LearnerState(
-            actor_params=params, critic_params={"w": jnp.ones((2, 3))}, target_actor_params=params,
-            target_critic_params={}, actor_opt_state={}, critic_opt_state={}, grad_updates=jnp.int32(5))
-        return learner.TrainState(learner=learner_state, normalizer=normalizer,
-                                  buffer={"obs": jnp.zeros((16, OBS))}, env_state={},
-                                  episode_return=jnp.zeros(2), episode_length=jnp.zeros(2, jnp.int32),
-                                  iteration=jnp.int32(10), rng=jnp.zeros(2, jnp.uint32))
+            actor_params=params,
+            critic_params={"w": jnp.ones((2, 3))},
+            target_actor_params=params,
+            target_critic_params={},
+            actor_opt_state={},
+            critic_opt_state={},
+            grad_updates=jnp.int32(5),
+        )
+        return learner.TrainState(
+            learner=learner_state,
+            normalizer=normalizer,
+            buffer={"obs": jnp.zeros((16, OBS))},
+            env_state={},
+            episode_return=jnp.zeros(2),
+            episode_length=jnp.zeros(2, jnp.int32),
+            iteration=jnp.int32(10),
+            rng=jnp.zeros(2, jnp.uint32),
+        )
 
     seeded = jax.tree.map(lambda *xs: jnp.stack(xs), *[state(*s) for s in seeds])
     run_dir, legacy_dir = tmp_path / "run", tmp_path / "legacy"
@@ -193,8 +228,7 @@ def test_checkpoint_directory_of_a_train_run(tmp_path):
             checkpoint.save(manager, step, seeded, {"wall_clock_s": 1.0})
     with checkpoint.manager(legacy_dir / "checkpoints", 2) as manager:
         manager.save(40, args=ocp.args.StandardSave(state(*seeds[0])))
-    (run_dir / "config.json").write_text(json.dumps(
-        {"td3": config.to_dict(), "env": {"normalized_actions": True}}))
+    (run_dir / "config.json").write_text(json.dumps({"td3": config.to_dict(), "env": {"normalized_actions": True}}))
     (legacy_dir / "config.json").write_text(json.dumps({"env": {"normalized_actions": True}}))
     (legacy_dir / "td3_config.json").write_text(json.dumps(config.to_dict()))
 
@@ -217,13 +251,13 @@ def test_checkpoint_directory_of_a_train_run(tmp_path):
     with pytest.raises(ValueError, match="holds one seed"):
         export.export(legacy_dir, tmp_path / "x", seed=1)
 
+
 def test_cli_export_then_bench(exported, tmp_path, capsys):
     out = tmp_path / "cli"
     assert export.main([str(exported.run_dir), "--out", str(out)]) == 0
     assert {p.name for p in out.iterdir()} == {"policy.bin", "policy.json", "policy.jax"}
     obs = _observations(exported.normalizer, 3)
-    np.testing.assert_allclose(export.load_flat(out)(obs), _reference(exported, obs),
-                               atol=ATOL, rtol=0)
+    np.testing.assert_allclose(export.load_flat(out)(obs), _reference(exported, obs), atol=ATOL, rtol=0)
     assert export.main(["--bench", str(out), "--n", "20", "--results-dir", str(tmp_path)]) == 0
     (result_file,) = tmp_path.glob("export_latency_*.json")
     result = json.loads(result_file.read_text())
@@ -248,20 +282,23 @@ def _edit_manifest(src, dst, edit, rehash=False):
 
 
 def _loaders():
-    return (export.load_flat, export.load_jax, export.load_jnp,
-            lambda d: eval_cli.load_policy(str(d)))
+    return (export.load_flat, export.load_jax, export.load_jnp, lambda d: eval_cli.load_policy(str(d)))
 
 
-@pytest.mark.parametrize("field, edit", [
-    ("action_scale", lambda m: m.update(action_scale=2 * m["action_scale"])),
-    ("layers", lambda m: m["layers"][0].update(activation="tanh")),
-    ("normalizer", lambda m: m["normalizer"].update(std="obs_mean")),
-])
+@pytest.mark.parametrize(
+    "field, edit",
+    [
+        ("action_scale", lambda m: m.update(action_scale=2 * m["action_scale"])),
+        ("layers", lambda m: m["layers"][0].update(activation="tanh")),
+        ("normalizer", lambda m: m["normalizer"].update(std="obs_mean")),
+    ],
+)
 def test_edited_manifest_is_refused_by_every_loader(exported, tmp_path, field, edit):
     out = _edit_manifest(exported.out, tmp_path / "copy", edit)
     for load in _loaders():
-        with pytest.raises(policy_numpy.PolicyFileError,
-                           match=rf"copy/policy.json: field '{field}' was changed after export"):
+        with pytest.raises(
+            policy_numpy.PolicyFileError, match=rf"copy/policy.json: field '{field}' was changed after export"
+        ):
             load(out)
 
 
@@ -278,17 +315,28 @@ def _swap_kernel_shape(m):
     m["tensors"][3]["shape"] = m["tensors"][3]["shape"][::-1]  # hidden_0/kernel (25, 16)
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda m: m["layers"][1].update(activation="swish"),
-     r"field 'layers\[1\].activation' is an unknown activation 'swish'; known: \['linear', "),
-    (_swap_kernel_shape, r"field 'layers\[0\].kernel' names tensor 'hidden_0/kernel' of shape "
-                         r"\[16, 25\]; expected \[25, 16\]"),
-    (lambda m: m["tensors"][0].update(shape=[24]), r"field 'tensors\[0\].size' must be the "
-                                                    r"product of shape \[24\]"),
-    (lambda m: m.update(action_scale="0.3"), "field 'action_scale' must be a finite number > 0"),
-    (lambda m: m.update(bin_file="../policy.bin"), "field 'bin_file' must be a file name"),
-    (lambda m: m["layers"].pop(), r"field 'layers' must end in action_size = 4 outputs, got 8"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda m: m["layers"][1].update(activation="swish"),
+            r"field 'layers\[1\].activation' is an unknown activation 'swish'; known: \['linear', ",
+        ),
+        (
+            _swap_kernel_shape,
+            r"field 'layers\[0\].kernel' names tensor 'hidden_0/kernel' of shape "
+            r"\[16, 25\]; expected \[25, 16\]",
+        ),
+        (
+            lambda m: m["tensors"][0].update(shape=[24]),
+            r"field 'tensors\[0\].size' must be the "
+            r"product of shape \[24\]",
+        ),
+        (lambda m: m.update(action_scale="0.3"), "field 'action_scale' must be a finite number > 0"),
+        (lambda m: m.update(bin_file="../policy.bin"), "field 'bin_file' must be a file name"),
+        (lambda m: m["layers"].pop(), r"field 'layers' must end in action_size = 4 outputs, got 8"),
+    ],
+)
 def test_invalid_fields_are_named_errors(exported, tmp_path, edit, message):
     out = _edit_manifest(exported.out, tmp_path / "copy", edit, rehash=True)
     for load in (export.load_flat, export.load_jax):
@@ -304,8 +352,10 @@ def _legacy(m):
 
 def test_rehash_restores_a_legacy_manifest_and_refuses_an_edited_one(exported, tmp_path, capsys):
     legacy = _edit_manifest(exported.out, tmp_path / "legacy", _legacy)
-    with pytest.raises(policy_numpy.PolicyFileError, match="format_version 1 has no field_sha256; "
-                                                           "run `python -m lehpa_mjx.export --rehash"):
+    with pytest.raises(
+        policy_numpy.PolicyFileError,
+        match="format_version 1 has no field_sha256; run `python -m lehpa_mjx.export --rehash",
+    ):
         export.load_flat(legacy)
     assert export.main(["--rehash", str(legacy)]) == 0
     assert "rehashed" in capsys.readouterr().out
@@ -314,11 +364,12 @@ def test_rehash_restores_a_legacy_manifest_and_refuses_an_edited_one(exported, t
     np.testing.assert_array_equal(export.load_flat(legacy)(obs), export.load_flat(exported.out)(obs))
     assert export.main(["--rehash", str(legacy)]) == 0  # rerunnable
 
-    edited = _edit_manifest(exported.out, tmp_path / "edited", lambda m: (
-        _legacy(m), m.update(action_scale=1.0)))
+    edited = _edit_manifest(exported.out, tmp_path / "edited", lambda m: (_legacy(m), m.update(action_scale=1.0)))
     assert cli.run(export.main, ["--rehash", str(edited)]) == 2
-    assert ("field 'action_scale' is 1.0, policy.bin and the training config give "
-            f"{constants.ACTION_SCALE_RAD}: not rehashing") in capsys.readouterr().err
+    assert (
+        "field 'action_scale' is 1.0, policy.bin and the training config give "
+        f"{constants.ACTION_SCALE_RAD}: not rehashing"
+    ) in capsys.readouterr().err
 
 
 def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capsys):
@@ -333,8 +384,7 @@ def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capsys):
     assert identity["sha256"] == manifest["sha256"]
     flat = export.load_flat(best)
     jax_policy = export.load_jax(best)
-    obs = (flat.obs_mean + flat.obs_std * np.random.default_rng(0).standard_normal((8, OBS))
-           ).astype(np.float32)
+    obs = (flat.obs_mean + flat.obs_std * np.random.default_rng(0).standard_normal((8, OBS))).astype(np.float32)
     reference = flat(obs)
     assert np.std(reference) > 1e-3
     np.testing.assert_allclose(np.asarray(eval_fn(jnp.asarray(obs))), reference, atol=ATOL, rtol=0)
@@ -385,9 +435,14 @@ def test_mirrored_policy_with_history_round_trips_and_is_equivariant(tmp_path):
     obs = 2.0 + 5.0 * jax.random.normal(k_obs, (64, len(names)))
     normalizer = td3_networks.normalizer_update(td3_networks.normalizer_init(len(names)), obs)
     out = tmp_path / "export"
-    manifest = export.export_params(out, params, normalizer, config,
-                                    training_config={"td3": config.to_dict(), "env": env_config},
-                                    env_config=env_config)
+    manifest = export.export_params(
+        out,
+        params,
+        normalizer,
+        config,
+        training_config={"td3": config.to_dict(), "env": env_config},
+        env_config=env_config,
+    )
     assert manifest["observation_size"] == 54 and manifest["observations"][25]["name"] == "exo_pitch_t-1"
     assert manifest["observations"][-4]["name"] == "action_hip_r"
     assert manifest["mirror"] == {"observation_index": list(mirror[0]), "action_index": [2, 3, 0, 1]}
@@ -398,10 +453,10 @@ def test_mirrored_policy_with_history_round_trips_and_is_equivariant(tmp_path):
     jnp_policy, _ = export.load_jnp(out)
     for policy in (export.load_flat(out), export.load_jax(out), jnp_policy):
         np.testing.assert_allclose(np.asarray(policy(x)), reference, atol=ATOL, rtol=0)
-        np.testing.assert_allclose(np.asarray(policy(x[:, mirror[0]])),
-                                   reference[:, list(mirror[1])], atol=ATOL, rtol=0)
+        np.testing.assert_allclose(
+            np.asarray(policy(x[:, mirror[0]])), reference[:, list(mirror[1])], atol=ATOL, rtol=0
+        )
         np.testing.assert_allclose(np.asarray(policy(x[0])), reference[0], atol=ATOL, rtol=0)
-    bad = _edit_manifest(out, tmp_path / "bad", lambda m: m["mirror"].update(
-        action_index=[1, 2, 3, 0]), rehash=True)
+    bad = _edit_manifest(out, tmp_path / "bad", lambda m: m["mirror"].update(action_index=[1, 2, 3, 0]), rehash=True)
     with pytest.raises(policy_numpy.PolicyFileError, match="mirror.action_index"):
         export.load_flat(bad)

@@ -129,8 +129,7 @@ def test_analytic_derivatives_match_finite_differences(series, rates_fn, angles_
     # f'': about 0.12 rad/cycle^2 (max |f''| about 180). Tolerances 5x that.
     h1, h2 = 1e-3, 3e-3
     fd1 = (angles_fn(series, phase + h1) - angles_fn(series, phase - h1)) / (2 * h1)
-    fd2 = (angles_fn(series, phase + h2) - 2 * angles_fn(series, phase)
-           + angles_fn(series, phase - h2)) / h2**2
+    fd2 = (angles_fn(series, phase + h2) - 2 * angles_fn(series, phase) + angles_fn(series, phase - h2)) / h2**2
     np.testing.assert_allclose(f1, fd1, atol=5e-3)
     np.testing.assert_allclose(f2, fd2, atol=0.6)
 
@@ -144,10 +143,12 @@ def test_time_scaling_matches_finite_differences_in_time(series, rates_fn, perio
     q, qd, qdd = batched(series, time_s, period_s, phase0)
     # Same step in phase as above, so the same error per cycle, divided by T (T^2).
     dt1, dt2 = 1e-3 * period_s, 3e-3 * period_s
-    fd1 = (batched(series, time_s + dt1, period_s, phase0)[0]
-           - batched(series, time_s - dt1, period_s, phase0)[0]) / (2 * dt1)
-    fd2 = (batched(series, time_s + dt2, period_s, phase0)[0] - 2 * q
-           + batched(series, time_s - dt2, period_s, phase0)[0]) / dt2**2
+    fd1 = (batched(series, time_s + dt1, period_s, phase0)[0] - batched(series, time_s - dt1, period_s, phase0)[0]) / (
+        2 * dt1
+    )
+    fd2 = (
+        batched(series, time_s + dt2, period_s, phase0)[0] - 2 * q + batched(series, time_s - dt2, period_s, phase0)[0]
+    ) / dt2**2
     np.testing.assert_allclose(qd, fd1, atol=5e-3 / period_s)
     np.testing.assert_allclose(qdd, fd2, atol=0.6 / period_s**2)
     # And exactly the per-cycle derivatives scaled by 1/T, 1/T^2.
@@ -207,9 +208,12 @@ def test_jit_vmap_equals_unbatched(series, rates_fn):
             np.testing.assert_allclose(b[i], s, rtol=1e-5, atol=1e-5)
     # angles_at_phase broadcasts over any leading shape like vmap does.
     phases = phase0.reshape(4, 4)
-    np.testing.assert_allclose(gait.angles_at_phase(series, phases),
-                               jax.vmap(jax.vmap(gait.angles_at_phase, (None, 0)), (None, 0))(series, phases),
-                               rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        gait.angles_at_phase(series, phases),
+        jax.vmap(jax.vmap(gait.angles_at_phase, (None, 0)), (None, 0))(series, phases),
+        rtol=1e-6,
+        atol=1e-6,
+    )
 
 
 def test_read_mot_rejects_missing_endheader(tmp_path):
@@ -226,16 +230,18 @@ def test_reference_is_the_data_plus_a_small_committed_correction():
     refuses a malformed correction by name."""
     raw = gait.load_reference_gait(corrected=False)
     phase = jnp.arange(400) / 400
-    moved = np.rad2deg(np.asarray(gait.angles_at_phase(gait.load_reference_gait(), phase)
-                                  - gait.angles_at_phase(raw, phase)))
+    moved = np.rad2deg(
+        np.asarray(gait.angles_at_phase(gait.load_reference_gait(), phase) - gait.angles_at_phase(raw, phase))
+    )
     assert np.abs(moved[:, J("trunk_pitch")]).max() == 0.0
     rms = np.sqrt(np.mean(moved[:, 1:] ** 2, 0))
     assert 0.5 < rms.max() and np.all(rms < 4.0), rms.round(2)
     assert np.abs(moved[:, 1:]).max() < 10.0
     by_hand = {"joints": ["hip_r", "knee_l"], "mean_rad": [0.1, 0.0], "cos_rad": [[0.0, 0.2]], "sin_rad": [[0.0, 0.0]]}
     added = gait.add_correction(raw, by_hand)
-    delta = np.asarray(gait.angles_at_phase(added, jnp.array([0.0, 0.25]))
-                       - gait.angles_at_phase(raw, jnp.array([0.0, 0.25])))
+    delta = np.asarray(
+        gait.angles_at_phase(added, jnp.array([0.0, 0.25])) - gait.angles_at_phase(raw, jnp.array([0.0, 0.25]))
+    )
     np.testing.assert_allclose(delta[:, J("hip_r")], [0.1, 0.1], atol=1e-6)
     np.testing.assert_allclose(delta[:, J("knee_l")], [0.2, 0.0], atol=1e-6)
     assert np.abs(np.delete(delta, [J("hip_r"), J("knee_l")], axis=1)).max() < 1e-6

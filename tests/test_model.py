@@ -41,8 +41,9 @@ def test_masses_and_human_segments():
     # Standing, the soles are on the floor: lowest contact point at z = 0.
     d = mujoco.MjData(me)
     mujoco.mj_kinematics(me, d)
-    contact = [i for i in range(me.nsite)
-               if mujoco.mj_id2name(me, mujoco.mjtObj.mjOBJ_SITE, i).startswith("exo_contact")]
+    contact = [
+        i for i in range(me.nsite) if mujoco.mj_id2name(me, mujoco.mjtObj.mjOBJ_SITE, i).startswith("exo_contact")
+    ]
     assert d.site_xpos[contact, 2].min() == pytest.approx(0.0, abs=1e-9)
 
 

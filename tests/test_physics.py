@@ -28,6 +28,7 @@ def rollout(model):
         def body(s, _):
             s1, info = model.substep(s, jnp.zeros(4))
             return s1, (s, info)
+
         return jax.lax.scan(body, s, None, length=n)
 
     final, (states, infos) = run(state0)
@@ -55,6 +56,7 @@ def test_mjx_exo_dynamics_match_c_mujoco(model):
             f, tau = inputs
             dd, _, _ = model.exo_kinematics(*c)
             return model.exo_integrate(dd, c[0], c[1], f + model.actuator_qfrc(tau))[:2], None
+
         return jax.lax.scan(body, (qpos, qvel), (qfrc, torque))[0]
 
     qpos, qvel = mjx_run(jnp.asarray(d.qpos, jnp.float32), jnp.asarray(d.qvel, jnp.float32))
@@ -91,21 +93,22 @@ def test_human_root_obeys_newtons_law(model, rollout):
     d = mujoco.MjData(mh)
     com = []
     for k in range(len(states.time_s)):
-        ref = np.asarray(gait.angles_rates_accels(model.gait, states.time_s[k], states.period_s[k],
-                                                  states.phase0[k])[0], np.float64)
+        ref = np.asarray(
+            gait.angles_rates_accels(model.gait, states.time_s[k], states.period_s[k], states.phase0[k])[0], np.float64
+        )
         d.qpos[:] = _human_qpos(model, states.human_root_pos[k].astype(np.float64), ref)
         mujoco.mj_kinematics(mh, d)
         mujoco.mj_comPos(mh, d)
         com.append(d.subtree_com[1, [0, 2]].copy())
     com = np.array(com)
     dt = model.dt
-    accel = (com[2:] - 2 * com[1:-1] + com[:-2]) / dt ** 2
+    accel = (com[2:] - 2 * com[1:-1] + com[:-2]) / dt**2
     expected = infos.force_on_human_n[1:-1] / model.human.mass_kg + np.array([0.0, -constants.GRAVITY_M_PER_S2])
     # float32 positions (~1 m, eps 6e-8) over dt^2 = 2.5e-7 s^2: about 0.5 m/s^2 of noise
     # per sample; averaged over 10 samples, the law holds to well under that.
     err = accel - expected
     window = 10
-    smooth = np.array([err[i:i + window].mean(axis=0) for i in range(0, len(err) - window, window)])
+    smooth = np.array([err[i : i + window].mean(axis=0) for i in range(0, len(err) - window, window)])
     assert np.abs(smooth).max() < 0.3, np.abs(smooth).max()
     assert np.abs(expected).max() > 3.0  # the check is not vacuous
 
@@ -118,7 +121,7 @@ def test_hei_zero_deflection_gives_zero_force(model):
     # dampers' share of the step's velocity change). Foot springs are 5e5 N/m:
     # float32 round-off of ~1 m positions is ~0.05 N.
     it = model.interaction(state, *model.exo_kinematics(state.exo_qpos, state.exo_qvel))
-    np.testing.assert_allclose(np.asarray(it.point_force[5:model.n_hei]), 0.0, atol=0.1)
+    np.testing.assert_allclose(np.asarray(it.point_force[5 : model.n_hei]), 0.0, atol=0.1)
 
 
 def test_hei_normal_tangential_decomposition_by_hand(model):
@@ -157,19 +160,20 @@ def test_hei_equal_and_opposite_system_momentum(model, rollout):
         de.qpos[:] = states.exo_qpos[k]
         mujoco.mj_kinematics(me, de)
         mujoco.mj_comPos(me, de)
-        ref = np.asarray(gait.angles_rates_accels(model.gait, states.time_s[k], states.period_s[k],
-                                                  states.phase0[k])[0], np.float64)
+        ref = np.asarray(
+            gait.angles_rates_accels(model.gait, states.time_s[k], states.period_s[k], states.phase0[k])[0], np.float64
+        )
         dh.qpos[:] = _human_qpos(model, states.human_root_pos[k].astype(np.float64), ref)
         mujoco.mj_kinematics(mh, dh)
         mujoco.mj_comPos(mh, dh)
         com.append((m_exo * de.subtree_com[1, [0, 2]] + m_hum * dh.subtree_com[1, [0, 2]]) / (m_exo + m_hum))
     com = np.array(com)
-    accel = (com[2:] - 2 * com[1:-1] + com[:-2]) / model.dt ** 2
+    accel = (com[2:] - 2 * com[1:-1] + com[:-2]) / model.dt**2
     ground = np.stack([infos.contact_friction_n.sum(1), infos.contact_normal_n.sum(1)], -1)[1:-1]
     expected = ground / (m_exo + m_hum) + np.array([0.0, -constants.GRAVITY_M_PER_S2])
     err = accel - expected
     window = 10
-    smooth = np.array([err[i:i + window].mean(axis=0) for i in range(0, len(err) - window, window)])
+    smooth = np.array([err[i : i + window].mean(axis=0) for i in range(0, len(err) - window, window)])
     assert np.abs(smooth).max() < 0.3, np.abs(smooth).max()
     # The HEI forces are large compared with that tolerance.
     assert np.abs(infos.force_on_human_n).max() > 100
@@ -215,11 +219,13 @@ def test_batch_equals_single_runs(model):
         # XLA reassociates float32 sums differently in batched kernels; the stiff
         # foot springs amplify that round-off in the velocities over 100 steps.
         for name in ("exo_qpos", "human_root_pos", "friction_anchor_x", "time_s"):
-            np.testing.assert_allclose(np.asarray(getattr(single, name)), np.asarray(getattr(one, name)),
-                                       rtol=1e-5, atol=1e-5, err_msg=name)
+            np.testing.assert_allclose(
+                np.asarray(getattr(single, name)), np.asarray(getattr(one, name)), rtol=1e-5, atol=1e-5, err_msg=name
+            )
         for name in ("exo_qvel", "human_root_vel"):
-            np.testing.assert_allclose(np.asarray(getattr(single, name)), np.asarray(getattr(one, name)),
-                                       rtol=1e-3, atol=1e-3, err_msg=name)
+            np.testing.assert_allclose(
+                np.asarray(getattr(single, name)), np.asarray(getattr(one, name)), rtol=1e-3, atol=1e-3, err_msg=name
+            )
 
 
 def test_no_nan_with_random_torques(model):
@@ -231,8 +237,7 @@ def test_no_nan_with_random_torques(model):
         step = jnp.floor(s.time_s / constants.POLICY_DT_S).astype(jnp.int32)
         return jax.random.uniform(jax.random.fold_in(key, step), (4,), minval=-1, maxval=1) * limits, carry
 
-    final, _, infos = jax.jit(lambda s: physics.simulate(model, s, 4000, torque_fn))(
-        model.reset(0.5, 1.1))
+    final, _, infos = jax.jit(lambda s: physics.simulate(model, s, 4000, torque_fn))(model.reset(0.5, 1.1))
     for leaf in jax.tree.leaves(final) + [infos.hei]:
         assert np.isfinite(np.asarray(leaf)).all()
 

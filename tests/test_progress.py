@@ -9,16 +9,19 @@ from lehpa_mjx import progress
 
 def _counter(chunk):
     """state: next integer (2 rows); out: the chunk's integers, (2, chunk)."""
+
     def advance(state):
         values = state[:, None] + jnp.arange(chunk)[None]
         return state + chunk, {"values": values}
+
     return advance
 
 
 def test_chunks_join_to_the_whole_run_cut_to_the_total(capsys):
     start = jnp.array([0, 100])
-    state, out = progress.run_chunked(_counter(4), start, total=10, chunk=4, what="the counter",
-                                      unit="step", axis=1, enabled=True)
+    state, out = progress.run_chunked(
+        _counter(4), start, total=10, chunk=4, what="the counter", unit="step", axis=1, enabled=True
+    )
     np.testing.assert_array_equal(out["values"], np.stack([np.arange(10), 100 + np.arange(10)]))
     np.testing.assert_array_equal(state, [12, 112])  # the last chunk ran past the total
     err = capsys.readouterr().err
@@ -26,8 +29,9 @@ def test_chunks_join_to_the_whole_run_cut_to_the_total(capsys):
 
 
 def test_quiet_when_disabled_and_bad_sizes_are_refused(capsys):
-    _, out = progress.run_chunked(_counter(5), jnp.array([0, 0]), total=5, chunk=5, what="x",
-                                  unit="step", axis=1, enabled=False)
+    _, out = progress.run_chunked(
+        _counter(5), jnp.array([0, 0]), total=5, chunk=5, what="x", unit="step", axis=1, enabled=False
+    )
     assert out["values"].shape == (2, 5)
     assert capsys.readouterr().err == ""
     with pytest.raises(ValueError, match="total=0"):

@@ -107,25 +107,35 @@ def test_pooled_wearers_lie_in_their_ranges():
 def test_apply_scales_the_fields_it_names(model, pool):
     """Each drawn factor lands on the model field it names, by hand."""
     base = randomize.nominal(model)
-    v = base.replace(strap_stiffness_scale=jnp.linspace(0.7, 1.3, randomize.N_STRAPS),
-                     strap_damping_scale=jnp.full(randomize.N_STRAPS, 1.2), ground_friction_scale=jnp.float32(0.6),
-                     actuator_strength=jnp.array([0.8, 0.9, 1.1, 1.2]), exo_mass_scale=jnp.full(7, 1.1),
-                     joint_friction_nms_per_rad=jnp.full(6, 0.3), cuff_offset_m=jnp.full(5, 0.02),
-                     amplitude_scale=jnp.full(7, 1.2), angle_offset_rad=jnp.full(7, 0.05))
+    v = base.replace(
+        strap_stiffness_scale=jnp.linspace(0.7, 1.3, randomize.N_STRAPS),
+        strap_damping_scale=jnp.full(randomize.N_STRAPS, 1.2),
+        ground_friction_scale=jnp.float32(0.6),
+        actuator_strength=jnp.array([0.8, 0.9, 1.1, 1.2]),
+        exo_mass_scale=jnp.full(7, 1.1),
+        joint_friction_nms_per_rad=jnp.full(6, 0.3),
+        cuff_offset_m=jnp.full(5, 0.02),
+        amplitude_scale=jnp.full(7, 1.2),
+        angle_offset_rad=jnp.full(7, 0.05),
+    )
     m = randomize.apply(model, pool, v)
     k = np.linspace(0.7, 1.3, randomize.N_STRAPS)
     np.testing.assert_allclose(m.hei_stiffness, model.hei_stiffness * k[1:], rtol=1e-6)
     np.testing.assert_allclose(m.back_torsion_stiffness, constants.BACK_TORSION_STIFFNESS_NM_PER_RAD * 0.7, rtol=1e-6)
     np.testing.assert_allclose(m.hei_damping, model.hei_damping * 1.2, rtol=1e-6)
     np.testing.assert_allclose(m.friction_static, constants.FRICTION_STATIC * 0.6, rtol=1e-6)
-    np.testing.assert_allclose(m.actuator_qfrc(jnp.full(4, 10.0))[model.actuator_dof], [8.0, 9.0, 11.0, 12.0],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        m.actuator_qfrc(jnp.full(4, 10.0))[model.actuator_dof], [8.0, 9.0, 11.0, 12.0], rtol=1e-6
+    )
     np.testing.assert_allclose(m.mjx_exo.body_mass[1:], model.mjx_exo.body_mass[1:] * 1.1, rtol=1e-6)
     np.testing.assert_allclose(m.joint_damping_extra, [0, 0, 0] + [0.3] * 6, rtol=1e-6)
     cuffs = model.hei_site_ids[randomize.CUFF_SITE_INDEX]
     np.testing.assert_allclose(m.mjx_exo.site_pos[cuffs, 2] - model.mjx_exo.site_pos[cuffs, 2], 0.02, atol=1e-7)
-    np.testing.assert_allclose(m.human.site_pos[randomize.CUFF_SITE_INDEX, 1]
-                               - model.human.site_pos[randomize.CUFF_SITE_INDEX, 1], 0.02, atol=1e-7)
+    np.testing.assert_allclose(
+        m.human.site_pos[randomize.CUFF_SITE_INDEX, 1] - model.human.site_pos[randomize.CUFF_SITE_INDEX, 1],
+        0.02,
+        atol=1e-7,
+    )
     np.testing.assert_allclose(m.gait.cos, model.gait.cos * 1.2, rtol=1e-6)
     np.testing.assert_allclose(m.gait.mean, model.gait.mean + 0.05, rtol=1e-6)
     with pytest.raises(ValueError, match="not per-episode fields"):
@@ -145,9 +155,12 @@ def test_a_batch_of_wearers_equals_each_wearer_alone(model, pool):
     batch = jax.jit(jax.vmap(pooled))(jnp.arange(len(POOL_WEARERS)))
     for k in (0, 2):  # the nominal body (the static model) and the tall, heavy one (its own model)
         alone = jax.jit(lambda: run(physics.CoupledModel(POOL_WEARERS[k]) if k else model))()
-        for got, want in ((batch[0].exo_qpos[k], alone[0].exo_qpos),
-                          (batch[0].human_root_pos[k], alone[0].human_root_pos),
-                          (batch[2].hei[k], alone[2].hei), (batch[2].contact_normal_n[k], alone[2].contact_normal_n)):
+        for got, want in (
+            (batch[0].exo_qpos[k], alone[0].exo_qpos),
+            (batch[0].human_root_pos[k], alone[0].human_root_pos),
+            (batch[2].hei[k], alone[2].hei),
+            (batch[2].contact_normal_n[k], alone[2].contact_normal_n),
+        ):
             # float32 programs of different shapes: the stiff contact amplifies rounding to ~1e-3 N
             np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=2e-3, atol=1e-2)
     # The bodies differ, far beyond that: the tall, heavy wearer's HEI is not the small one's.
@@ -157,8 +170,9 @@ def test_a_batch_of_wearers_equals_each_wearer_alone(model, pool):
 def test_a_varying_pace_is_the_derivative_of_its_phase(model):
     """phase' and phase'' of `modulated_phase` against finite differences, and the joint
     rates against differences of the angles; zero amplitudes give the steady pace."""
-    mod = gait.PhaseModulation(amplitude=jnp.array([0.25, 0.03]), frequency_hz=jnp.array([0.15, 0.4]),
-                               phase_rad=jnp.array([0.4, 2.0]))
+    mod = gait.PhaseModulation(
+        amplitude=jnp.array([0.25, 0.03]), frequency_hz=jnp.array([0.15, 0.4]), phase_rad=jnp.array([0.4, 2.0])
+    )
     t = jnp.linspace(0.1, 4.9, 9)
     h = 1e-3
     phase = jax.vmap(lambda s: gait.modulated_phase(s, 1.1, 0.2, mod))
@@ -169,8 +183,10 @@ def test_a_varying_pace_is_the_derivative_of_its_phase(model):
     q = jax.vmap(lambda s: gait.modulated_angles_rates_accels(model.gait, s, 1.1, 0.2, mod))
     np.testing.assert_allclose((q(t + h)[0] - q(t - h)[0]) / (2 * h), q(t)[1], rtol=2e-2, atol=2e-2)
     steady = gait.PhaseModulation(jnp.zeros(2), jnp.ones(2), jnp.zeros(2))
-    for a, b in zip(jax.vmap(lambda s: gait.modulated_angles_rates_accels(model.gait, s, 1.1, 0.2, steady))(t),
-                    jax.vmap(lambda s: gait.angles_rates_accels(model.gait, s, 1.1, 0.2))(t)):
+    for a, b in zip(
+        jax.vmap(lambda s: gait.modulated_angles_rates_accels(model.gait, s, 1.1, 0.2, steady))(t),
+        jax.vmap(lambda s: gait.angles_rates_accels(model.gait, s, 1.1, 0.2))(t),
+    ):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
@@ -187,13 +203,14 @@ def test_an_action_latency_of_k_substeps_shifts_the_applied_target_by_k(interpol
 
     on_time = jnp.concatenate([applied(2, 0), applied(3, 0)])  # steps 2 and 3, substeps 1..2n
     for k in range(n + 1):
-        np.testing.assert_allclose(applied(3, k), on_time[n - k: 2 * n - k], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(applied(3, k), on_time[n - k : 2 * n - k], rtol=1e-6, atol=1e-6)
 
 
 @pytest.fixture(scope="module")
 def sensor_env(model, pool):
-    cfg = env_lib.EnvConfig(substeps_per_step=SUBSTEPS, randomization=CONFIG, record_substep_physics=True,
-                            time_limit=False)
+    cfg = env_lib.EnvConfig(
+        substeps_per_step=SUBSTEPS, randomization=CONFIG, record_substep_physics=True, time_limit=False
+    )
     env = env_lib.ExoEnv(cfg, model, pool)
     return env, jax.jit(env.reset_to), jax.jit(env.step)
 
@@ -238,12 +255,22 @@ def test_sensor_noise_offsets_and_drift_do_what_they_say(model, sensor_env):
     share = (relative[:, hei] - exact[:, hei]) / np.abs(exact[:, hei])
     assert 0.04 < share.std() < 0.06 and np.all(relative[:, :14] == exact[:, :14])
     offset = jnp.linspace(-1.0, 1.0, randomize.N_OBS)
-    shifted = np.stack([s.obs for s in _rollout(sensor_env, base.replace(obs_offset=offset, obs_offset_max=jnp.full(
-        randomize.N_OBS, 2.0)))[1:]])
+    shifted = np.stack(
+        [
+            s.obs
+            for s in _rollout(
+                sensor_env, base.replace(obs_offset=offset, obs_offset_max=jnp.full(randomize.N_OBS, 2.0))
+            )[1:]
+        ]
+    )
     np.testing.assert_allclose(shifted - exact, np.broadcast_to(offset, exact.shape), atol=1e-4)
     bound = jnp.full(randomize.N_OBS, 0.5)
-    drifting = [s for s in _rollout(sensor_env, base.replace(obs_offset_max=bound, obs_drift_std=jnp.full(
-        randomize.N_OBS, 2.0)))[1:]]
+    drifting = [
+        s
+        for s in _rollout(sensor_env, base.replace(obs_offset_max=bound, obs_drift_std=jnp.full(randomize.N_OBS, 2.0)))[
+            1:
+        ]
+    ]
     offsets = np.stack([s.pipeline_state.sensor_offset for s in drifting])
     np.testing.assert_allclose(np.stack([s.obs for s in drifting]) - exact, offsets, atol=1e-4)
     assert np.abs(offsets).max() <= 0.5 and np.abs(np.diff(offsets, axis=0)).max() > 0.05

@@ -19,15 +19,24 @@ def model():
 @pytest.fixture(scope="module")
 def video(model):
     config = render.RenderConfig(width_px=WIDTH, height_px=HEIGHT)
-    return render.render("oracle", compare="passive", speed_kmh=4.2, cycles=0.1, warmup_cycles=0.05,
-                         config=config, suffix=".gif", model=model)
+    return render.render(
+        "oracle",
+        compare="passive",
+        speed_kmh=4.2,
+        cycles=0.1,
+        warmup_cycles=0.05,
+        config=config,
+        suffix=".gif",
+        model=model,
+    )
 
 
 @pytest.fixture(scope="module")
 def painter(model):
     config = render.RenderConfig(width_px=WIDTH, height_px=HEIGHT * 2)
-    p = render.Painter(render.render_model(model.wearer, model.exo_design, config), config, WIDTH,
-                       delta=np.full(11, 100.0))
+    p = render.Painter(
+        render.render_model(model.wearer, model.exo_design, config), config, WIDTH, delta=np.full(11, 100.0)
+    )
     yield p
     p.close()
 
@@ -41,7 +50,7 @@ def test_frames_have_the_requested_size_and_are_not_blank(video):
     assert len(video.frames) == 4  # 0.1 cycle of 1.104 s at 100 / 3 frames/s, and the first
     for frame in video.frames:
         assert frame.shape == (HEIGHT, WIDTH, 3) and frame.dtype == np.uint8
-        for panel in (frame[:, : WIDTH // 2], frame[:, WIDTH // 2:]):  # passive, oracle
+        for panel in (frame[:, : WIDTH // 2], frame[:, WIDTH // 2 :]):  # passive, oracle
             assert panel.std() > 20 and len(np.unique(panel.reshape(-1, 3), axis=0)) > 50
     assert not np.array_equal(video.frames[0], video.frames[-1])  # the pair moves
     assert video.interval_s == pytest.approx(0.03)  # a GIF's 10 ms delays, 33.3 frames/s
@@ -91,8 +100,9 @@ def test_arrow_length_matches_its_force(painter):
         if kind == mujoco.mjtGeom.mjGEOM_ARROW:  # as Painter.frame draws it
             length = length / render.ARROW_DRAWN_FRACTION
         geom = scene.geoms[0]
-        mujoco.mjv_initGeom(geom, kind, np.zeros(3), np.zeros(3), np.eye(3).reshape(-1),
-                            np.array([0, 0, 1, 1], np.float32))
+        mujoco.mjv_initGeom(
+            geom, kind, np.zeros(3), np.zeros(3), np.eye(3).reshape(-1), np.array([0, 0, 1, 1], np.float32)
+        )
         mujoco.mjv_connector(geom, kind, 0.01, start, start + length)
         scene.ngeom = 1
         image = painter.renderer.render().astype(int)

@@ -33,7 +33,7 @@ def test_committed_best_policy_reproduces_its_recorded_lambda(tmp_path, monkeypa
     # Newton over whole cycles: the per-substep vertical GRF of the two feet averages
     # to the pair's weight under every controller at every speed (its window is whole
     # cycles to within one 40 ms step).
-    result, = sweeps
+    (result,) = sweeps
     weight_n = physics.CoupledModel().weight_n
     substeps = result.grf_n.shape[2] // result.measured.shape[1]
     for i in range(len(result.speeds_kmh)):

@@ -34,33 +34,62 @@ def test_each_named_condition_moves_its_own_factor(suite):
     names = suite.names
     assert names[0] == "nominal" and _changed_fields(suite, 0) == set()
     expected = {  # condition -> the Variation fields it changes (wearers: the pool index)
-        "ground_friction_low": {".ground_friction_scale"}, "strap_damping_high": {".strap_damping_scale"},
-        "gait_harmonics_low": {".harmonic_scale"}, "cuff_offset_high": {".cuff_offset_m"},
-        "speed_change": {".pace.amplitude", ".pace.frequency_hz"}, "action_latency_high": {".action_latency_substeps"},
-        "stature_high": {".wearer_index"}, "sensor_noise_high": {".obs_noise_std", ".hei_noise_fraction"},
+        "ground_friction_low": {".ground_friction_scale"},
+        "strap_damping_high": {".strap_damping_scale"},
+        "gait_harmonics_low": {".harmonic_scale"},
+        "cuff_offset_high": {".cuff_offset_m"},
+        "speed_change": {".pace.amplitude", ".pace.frequency_hz"},
+        "action_latency_high": {".action_latency_substeps"},
+        "stature_high": {".wearer_index"},
+        "sensor_noise_high": {".obs_noise_std", ".hei_noise_fraction"},
     }
     for name, fields in expected.items():
         assert _changed_fields(suite, names.index(name)) == fields, name
     # Every randomised factor has a condition at each end (or at its far end, for those that start at 0).
-    config_fields = {f for f in randomize.RandomizationConfig.__dataclass_fields__
-                     if f not in ("wearer_pool_size", "wearer_pool_seed", "speed_range_kmh",
-                                  "drift_fraction_per_sqrt_s", "angle_offset_max_rad", "rate_offset_max_rad_per_s",
-                                  "hei_offset_max_n",
-                                  "rate_noise_rad_per_s", "hei_noise_n", "hei_noise_fraction")}
-    covered = {"stature_m": "stature_", "body_mass_kg": "mass_", "segment_scale": "legs_",
-               "amplitude_scale": "gait_amplitude_", "harmonic_scale": "gait_harmonics_",
-               "angle_offset_rad": "gait_offset_", "period_jitter": "pace_jitter", "speed_change": "speed_change",
-               "strap_stiffness_scale": "strap_stiffness_", "strap_damping_scale": "strap_damping_",
-               "cuff_offset_m": "cuff_offset_", "exo_mass_scale": "exo_mass_",
-               "actuator_strength": "actuator_strength_",
-               "joint_friction_nms_per_rad": "joint_friction_", "ground_friction_scale": "ground_friction_",
-               "angle_noise_rad": "sensor_noise_", "obs_latency_s": "obs_latency_",
-               "action_latency_s": "action_latency_"}
+    config_fields = {
+        f
+        for f in randomize.RandomizationConfig.__dataclass_fields__
+        if f
+        not in (
+            "wearer_pool_size",
+            "wearer_pool_seed",
+            "speed_range_kmh",
+            "drift_fraction_per_sqrt_s",
+            "angle_offset_max_rad",
+            "rate_offset_max_rad_per_s",
+            "hei_offset_max_n",
+            "rate_noise_rad_per_s",
+            "hei_noise_n",
+            "hei_noise_fraction",
+        )
+    }
+    covered = {
+        "stature_m": "stature_",
+        "body_mass_kg": "mass_",
+        "segment_scale": "legs_",
+        "amplitude_scale": "gait_amplitude_",
+        "harmonic_scale": "gait_harmonics_",
+        "angle_offset_rad": "gait_offset_",
+        "period_jitter": "pace_jitter",
+        "speed_change": "speed_change",
+        "strap_stiffness_scale": "strap_stiffness_",
+        "strap_damping_scale": "strap_damping_",
+        "cuff_offset_m": "cuff_offset_",
+        "exo_mass_scale": "exo_mass_",
+        "actuator_strength": "actuator_strength_",
+        "joint_friction_nms_per_rad": "joint_friction_",
+        "ground_friction_scale": "ground_friction_",
+        "angle_noise_rad": "sensor_noise_",
+        "obs_latency_s": "obs_latency_",
+        "action_latency_s": "action_latency_",
+    }
     assert config_fields == set(covered)
     for prefix in covered.values():
         assert any(n.startswith(prefix) for n in names), prefix
-    stature = [suite.pool.wearers[int(suite.variations.wearer_index[names.index(n), 0])].stature_m
-               for n in ("stature_low", "stature_high")]
+    stature = [
+        suite.pool.wearers[int(suite.variations.wearer_index[names.index(n), 0])].stature_m
+        for n in ("stature_low", "stature_high")
+    ]
     assert stature == list(randomize.RandomizationConfig().stature_m)
     # Periods walk each condition's wearer at the five speeds.
     tall = names.index("stature_high")
@@ -88,8 +117,10 @@ def test_metrics_by_hand(suite, tmp_path):
     terminated[2, 1, 3] = True  # the policy fell once, on condition 1
     summary = robustness.summarise(suite, {"rms": rms, "terminated": terminated})
     # Eq. (9): sum_i w_i sum_j k_ij lambda = lambda (the weights sum to 1) for a uniform ratio.
-    weights = sum(w * sum(constants.REWARD_EXPONENT_WEIGHTS[j] for j in comps)
-                  for w, comps in zip(constants.REWARD_WEIGHTS, constants.REWARD_COMPONENTS))
+    weights = sum(
+        w * sum(constants.REWARD_EXPONENT_WEIGHTS[j] for j in comps)
+        for w, comps in zip(constants.REWARD_WEIGHTS, constants.REWARD_COMPONENTS)
+    )
     assert weights == pytest.approx(1.0)
     for e in summary["conditions"]:
         assert e["policy"]["global_ratio"] == pytest.approx(0.4), e["name"]

@@ -41,11 +41,23 @@ pytestmark = pytest.mark.usefixtures("key_reuse_checks")  # tests/conftest.py
 
 
 def _config(**changes) -> learner.TD3Config:
-    return learner.TD3Config(**{
-        "num_envs": 8, "batch_size": 64, "buffer_capacity": 2048, "actor_learning_rate": 1e-3,
-        "critic_learning_rate": 3e-3, "tau": 0.1, "warmup_steps": 64, "actor_hidden": (16, 16),
-        "critic_hidden": (32, 32), "action_scale": 1.0, "data_shards": DEVICES, "seed": 1,
-        **changes})
+    return learner.TD3Config(
+        **{
+            "num_envs": 8,
+            "batch_size": 64,
+            "buffer_capacity": 2048,
+            "actor_learning_rate": 1e-3,
+            "critic_learning_rate": 3e-3,
+            "tau": 0.1,
+            "warmup_steps": 64,
+            "actor_hidden": (16, 16),
+            "critic_hidden": (32, 32),
+            "action_scale": 1.0,
+            "data_shards": DEVICES,
+            "seed": 1,
+            **changes,
+        }
+    )
 
 
 # --- the subprocess ------------------------------------------------------------------
@@ -65,9 +77,15 @@ def _layout(tree, seeded: bool = False) -> dict:
     cut = 1 if seeded else 0
 
     def one(x):
-        return {"shape": list(x.shape[cut:]), "replicated": x.sharding.is_fully_replicated,
-                "shards": [(s.device.id, [(i.start, i.stop) for i in s.index[cut:]], list(s.data.shape[cut:]))
-                           for s in x.addressable_shards]}
+        return {
+            "shape": list(x.shape[cut:]),
+            "replicated": x.sharding.is_fully_replicated,
+            "shards": [
+                (s.device.id, [(i.start, i.stop) for i in s.index[cut:]], list(s.data.shape[cut:]))
+                for s in x.addressable_shards
+            ],
+        }
+
     return {jax.tree_util.keystr(p): one(x) for p, x in jax.tree_util.tree_leaves_with_path(tree)}
 
 
@@ -93,8 +111,7 @@ def _sharded_runs(out_dir: pathlib.Path) -> None:
         ts = td3.init(jax.random.key(config.seed))
         if devices == DEVICES:
             report["layout_init"] = _layout(ts)
-            report["collectives"] = _collectives(
-                td3.train_chunk.lower(ts, ITERATIONS).compile().as_text())
+            report["collectives"] = _collectives(td3.train_chunk.lower(ts, ITERATIONS).compile().as_text())
         for chunk in range(CHUNKS):
             ts, metrics = td3.train_chunk(ts, ITERATIONS)
             for k, v in _leaves(metrics).items():
@@ -106,8 +123,9 @@ def _sharded_runs(out_dir: pathlib.Path) -> None:
     run_dir, steps = out_dir / "run", ITERATIONS * config.num_envs
 
     def run(chunks, devices):
-        return training.RunConfig(total_env_steps=chunks * steps, chunk_iterations=ITERATIONS,
-                                  checkpoint_every_chunks=1, devices=devices)
+        return training.RunConfig(
+            total_env_steps=chunks * steps, chunk_iterations=ITERATIONS, checkpoint_every_chunks=1, devices=devices
+        )
 
     jax.config.update("jax_debug_key_reuse", False)  # the loop vmaps over seeds (tests/conftest.py)
     training.train(env, config, run(2, DEVICES), run_dir, progress=False)
@@ -128,20 +146,21 @@ def _sharded_runs(out_dir: pathlib.Path) -> None:
 def sharded(tmp_path_factory):
     """(arrays, report) of `_sharded_runs` in a subprocess with 4 CPU devices."""
     out_dir = tmp_path_factory.mktemp("sharded")
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} "
-                         f"--xla_force_host_platform_device_count={DEVICES}".strip(),
-               PYTHONPATH=os.pathsep.join(filter(None, (str(REPO_DIR),
-                                                        os.environ.get("PYTHONPATH")))))
-    done = subprocess.run([sys.executable, __file__, str(out_dir)], env=env,
-                          capture_output=True, text=True, timeout=600)
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={DEVICES}".strip(),
+        PYTHONPATH=os.pathsep.join(filter(None, (str(REPO_DIR), os.environ.get("PYTHONPATH")))),
+    )
+    done = subprocess.run(
+        [sys.executable, __file__, str(out_dir)], env=env, capture_output=True, text=True, timeout=600
+    )
     assert done.returncode == 0, done.stderr[-4000:]
-    return (dict(np.load(out_dir / "runs.npz")),
-            json.loads((out_dir / "report.json").read_text()))
+    return (dict(np.load(out_dir / "runs.npz")), json.loads((out_dir / "report.json").read_text()))
 
 
 def _run(arrays, prefix) -> dict:
-    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 def _assert_close(got: dict, want: dict):
@@ -204,8 +223,7 @@ def test_checkpoint_of_four_devices_resumes_on_two(sharded):
 
 def test_mesh_size_must_divide_data_shards(sharded):
     _, report = sharded
-    assert "TD3Config.data_shards (2) must be a multiple of the mesh's 4 devices" in \
-        report["mesh_error"]
+    assert "TD3Config.data_shards (2) must be a multiple of the mesh's 4 devices" in report["mesh_error"]
 
 
 def test_data_shards_must_divide_the_sizes_and_devices_the_shards():
@@ -227,9 +245,15 @@ def test_replay_shards_fill_and_sample_their_own_blocks():
     buffer = replay.ReplayBuffer.create(8, 1, 1, shards=2)
     assert (buffer.capacity, buffer.shard_capacity) == (8, 4)
     values = jnp.arange(1.0, 5.0)
-    buffer = buffer.insert(replay.Transition(
-        obs=values[:, None], action=-values[:, None], reward=values, next_obs=values[:, None],
-        terminated=jnp.zeros(4)))
+    buffer = buffer.insert(
+        replay.Transition(
+            obs=values[:, None],
+            action=-values[:, None],
+            reward=values,
+            next_obs=values[:, None],
+            terminated=jnp.zeros(4),
+        )
+    )
     assert (int(buffer.size), int(buffer.insert_index)) == (2, 2)  # per block
     np.testing.assert_array_equal(buffer.data.reward, [1, 2, 0, 0, 3, 4, 0, 0])
     sample = buffer.sample(jax.random.key(0), 200)

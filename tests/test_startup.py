@@ -11,8 +11,9 @@ from lehpa_mjx.sim import constants
 
 
 def _python(args, tmp_path, **env):
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=tmp_path,
-                          env={**os.environ, **env}, timeout=300)
+    return subprocess.run(
+        [sys.executable, *args], capture_output=True, text=True, cwd=tmp_path, env={**os.environ, **env}, timeout=300
+    )
 
 
 def test_help_prints_usage_and_nothing_else(tmp_path):
@@ -28,11 +29,18 @@ def test_xla_log_lines_are_off_unless_verbose(tmp_path):
     default, set before jaxlib loads; a level the user set is kept."""
     code = "import os, lehpa_mjx, jax; print(os.environ['TF_CPP_MIN_LOG_LEVEL'])"
     env = {k: v for k, v in os.environ.items() if k not in ("TF_CPP_MIN_LOG_LEVEL", "LEHPA_VERBOSE")}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                         env=env, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300
+    )
     assert out.returncode == 0 and out.stdout.strip() == "3", (out.stdout, out.stderr)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                         env={**env, "TF_CPP_MIN_LOG_LEVEL": "1"}, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**env, "TF_CPP_MIN_LOG_LEVEL": "1"},
+        timeout=300,
+    )
     assert out.stdout.strip() == "1", (out.stdout, out.stderr)
 
 
@@ -41,8 +49,9 @@ def test_rendering_is_headless_by_default(tmp_path):
     mujoco chooses when its rendering module is imported, which importing mjx does."""
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     code = "import lehpa_mjx, mujoco.rendering.classic.gl_context as g; print(g.GLContext.__module__)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                         env=env, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300
+    )
     assert out.returncode == 0 and out.stdout.strip() == "mujoco.egl", (out.stdout, out.stderr)
 
 
@@ -59,10 +68,12 @@ def test_a_compiled_program_lands_in_the_cache(tmp_path):
     """Importing lehpa_mjx turns the persistent cache on: a jitted program compiled in
     one process is written there (the next process loads it instead of compiling)."""
     cache = tmp_path / "cache"
-    program = ("import lehpa_mjx, jax, jax.numpy as jnp; "
-               "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0); "
-               "print(jax.config.jax_compilation_cache_dir); "
-               "jax.jit(lambda x: jnp.sin(x) * 2.0)(jnp.ones(3)).block_until_ready()")
+    program = (
+        "import lehpa_mjx, jax, jax.numpy as jnp; "
+        "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0); "
+        "print(jax.config.jax_compilation_cache_dir); "
+        "jax.jit(lambda x: jnp.sin(x) * 2.0)(jnp.ones(3)).block_until_ready()"
+    )
     out = _python(["-c", program], tmp_path, **{compile_cache.ENV_VAR: str(cache)})
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str(cache)
@@ -80,14 +91,17 @@ def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
-
-@pytest.mark.parametrize("args, says", [
-    (["lehpa_mjx.export", "{tmp}/empty", "--out", "{tmp}/out"], "holds no policy"),
-    (["lehpa_mjx.eval", "--policy", "{tmp}/missing", "--out", "{tmp}/out"], "no such file or directory"),
-    (["lehpa_mjx.render", "--policy", "{tmp}/missing", "--out", "{tmp}/out.gif"], "no such file or directory"),
-    (["lehpa_mjx.sim.passive", "--out", "{tmp}/a_file/passive"], "Not a directory"),
-    (["lehpa_mjx.export", "{tmp}/empty", "--out", "{tmp}/out", "--verbose"], "holds no policy"),
-], ids=["export", "eval", "render", "passive", "export-verbose"])
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["lehpa_mjx.export", "{tmp}/empty", "--out", "{tmp}/out"], "holds no policy"),
+        (["lehpa_mjx.eval", "--policy", "{tmp}/missing", "--out", "{tmp}/out"], "no such file or directory"),
+        (["lehpa_mjx.render", "--policy", "{tmp}/missing", "--out", "{tmp}/out.gif"], "no such file or directory"),
+        (["lehpa_mjx.sim.passive", "--out", "{tmp}/a_file/passive"], "Not a directory"),
+        (["lehpa_mjx.export", "{tmp}/empty", "--out", "{tmp}/out", "--verbose"], "holds no policy"),
+    ],
+    ids=["export", "eval", "render", "passive", "export-verbose"],
+)
 def test_an_input_error_is_one_line_and_exit_code_2(tmp_path, args, says):
     """A wrong path is one `error: ...` line on stderr and exit code 2 (lehpa_mjx.cli), before
     anything compiles; --verbose prints the traceback above it."""
@@ -111,13 +125,30 @@ def test_ctrl_c_while_compiling_exits_at_once(tmp_path):
     import signal
     import time
 
-    config = ('{"td3": {"num_envs": 4, "batch_size": 32, "buffer_capacity": 4096, "warmup_steps": 8, '
-              '"actor_hidden": [32, 32], "critic_hidden": [32, 32]}, "run": {"chunk_iterations": 4}}')
+    config = (
+        '{"td3": {"num_envs": 4, "batch_size": 32, "buffer_capacity": 4096, "warmup_steps": 8, '
+        '"actor_hidden": [32, 32], "critic_hidden": [32, 32]}, "run": {"chunk_iterations": 4}}'
+    )
     proc = subprocess.Popen(
-        [sys.executable, "-m", "lehpa_mjx.experiment", "--config", config, "--seeds", "1",
-         "--time-budget-s", "60", "--out", str(tmp_path / "run")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-        env={**os.environ, compile_cache.ENV_VAR: "off"})
+        [
+            sys.executable,
+            "-m",
+            "lehpa_mjx.experiment",
+            "--config",
+            config,
+            "--seeds",
+            "1",
+            "--time-budget-s",
+            "60",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, compile_cache.ENV_VAR: "off"},
+    )
     for line in proc.stdout:  # wait for the compile phase
         if line.startswith("compiling the training step"):
             break

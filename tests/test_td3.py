@@ -37,8 +37,9 @@ class _ProbeEnv(brax_base.Env):
         return "probe"
 
     def _state(self, obs, reward, done, info):
-        return brax_base.State(pipeline_state=None, obs=obs, reward=jnp.float32(reward),
-                               done=jnp.float32(done), metrics={}, info=info)
+        return brax_base.State(
+            pipeline_state=None, obs=obs, reward=jnp.float32(reward), done=jnp.float32(done), metrics={}, info=info
+        )
 
 
 class BanditEnv(_ProbeEnv):
@@ -70,16 +71,14 @@ class ChainEnv(_ProbeEnv):
 
     def reset(self, rng):
         del rng
-        return self._state(jnp.zeros((1,)), 0.0, 0.0,
-                           {"steps": jnp.int32(0), "truncation": jnp.float32(0.0)})
+        return self._state(jnp.zeros((1,)), 0.0, 0.0, {"steps": jnp.int32(0), "truncation": jnp.float32(0.0)})
 
     def step(self, state, action):
         del action
         steps = state.info["steps"] + 1
         done = (steps >= 2).astype(jnp.float32)
         truncation = done if self.truncate else jnp.float32(0.0)
-        return self._state(jnp.ones((1,)), state.obs[0], done,
-                           {"steps": steps, "truncation": truncation})
+        return self._state(jnp.ones((1,)), state.obs[0], done, {"steps": steps, "truncation": truncation})
 
 
 class CountingEnv(ChainEnv):
@@ -108,9 +107,18 @@ class NanEnv(_ProbeEnv):
         return self._state(obs, reward, 0.0, {"truncation": jnp.float32(0.0)})
 
 
-TINY = dict(num_envs=8, batch_size=64, buffer_capacity=2048, actor_learning_rate=1e-3,
-            critic_learning_rate=3e-3, tau=0.1, warmup_steps=64, actor_hidden=(16, 16),
-            critic_hidden=(32, 32), action_scale=1.0)
+TINY = dict(
+    num_envs=8,
+    batch_size=64,
+    buffer_capacity=2048,
+    actor_learning_rate=1e-3,
+    critic_learning_rate=3e-3,
+    tau=0.1,
+    warmup_steps=64,
+    actor_hidden=(16, 16),
+    critic_hidden=(32, 32),
+    action_scale=1.0,
+)
 
 
 def _train(env, config, chunks, iterations):
@@ -125,8 +133,7 @@ def _q_and_action(config, env, ts, obs):
     networks = learner.make_networks_for(env.observation_size, env.action_size, config)
     obs = jnp.asarray(obs, jnp.float32)
     action = networks.policy(ts.learner.actor_params, ts.normalizer, obs)
-    return np.asarray(networks.q(ts.learner.critic_params, ts.normalizer, obs, action)), \
-        np.asarray(action), networks
+    return np.asarray(networks.q(ts.learner.critic_params, ts.normalizer, obs, action)), np.asarray(action), networks
 
 
 # --- hand-computed target and losses ------------------------------------------------
@@ -144,20 +151,21 @@ def _np_actor(p, x, scale):
 def _np_critic(p, i, x, a):
     def dense(name, v):
         return v @ p[name]["kernel"][i] + p[name]["bias"][i]
+
     z = dense("state_1", np.maximum(dense("state_0", x), 0)) + dense("action", a)
     return dense("out", np.maximum(z, 0))[:, 0]
 
 
 def _fill(params, rng, std):
-    return jax.tree.map(
-        lambda x: jnp.asarray(rng.normal(0.0, std, x.shape), jnp.float32), params)
+    return jax.tree.map(lambda x: jnp.asarray(rng.normal(0.0, std, x.shape), jnp.float32), params)
 
 
 def test_target_and_losses_match_hand_computation():
     scale, gamma, tau, noise_std, noise_clip = 0.8, 0.9, 0.1, 1.0, 0.3
     networks = td3_networks.make_networks(2, 1, scale, actor_hidden=(3, 3), critic_hidden=(3, 2))
-    losses = td3_losses.make_losses(networks, gamma=gamma, tau=tau, target_noise=noise_std,
-                                    target_noise_clip=noise_clip)
+    losses = td3_losses.make_losses(
+        networks, gamma=gamma, tau=tau, target_noise=noise_std, target_noise_clip=noise_clip
+    )
     rng = np.random.default_rng(0)
     actor = _fill(networks.init_actor(jax.random.key(0)), rng, 1.5)
     critic = _fill(networks.init_critic(jax.random.key(1)), rng, 1.0)
@@ -170,7 +178,8 @@ def test_target_and_losses_match_hand_computation():
         action=jnp.asarray(rng.uniform(-scale, scale, (4, 1)), jnp.float32),
         reward=jnp.asarray([1.0, -2.0, 0.5, 3.0], jnp.float32),
         next_obs=jnp.asarray(rng.normal(3.0, 2.0, (4, 2)), jnp.float32),
-        terminated=jnp.asarray([0.0, 1.0, 0.0, 1.0], jnp.float32))
+        terminated=jnp.asarray([0.0, 1.0, 0.0, 1.0], jnp.float32),
+    )
     key = jax.random.key(42)
     noise = np.asarray(jax.random.normal(jax.random.clone(key), (4, 1), jnp.float32), np.float64)
 
@@ -188,25 +197,33 @@ def test_target_and_losses_match_hand_computation():
     actor_loss = -np.mean(_np_critic(pc, 0, s, _np_actor(pa, s, scale)))
     assert np.abs(eps).max() == pytest.approx(noise_clip * scale)  # the clip is exercised
 
-    got_y = losses.target_q(target_actor, target_critic, normalizer, batch.reward, batch.next_obs,
-                            batch.terminated, jnp.asarray(noise, jnp.float32))
+    got_y = losses.target_q(
+        target_actor,
+        target_critic,
+        normalizer,
+        batch.reward,
+        batch.next_obs,
+        batch.terminated,
+        jnp.asarray(noise, jnp.float32),
+    )
     np.testing.assert_allclose(got_y, y, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.asarray(got_y)[[1, 3]], [-2.0, 3.0])  # terminated: no bootstrap
     got_loss, aux = losses.critic_loss(critic, target_actor, target_critic, normalizer, batch, key)
     np.testing.assert_allclose(got_loss, critic_loss, rtol=1e-5)
     np.testing.assert_allclose(aux["q_mean"], np.mean([q1, q2_]), rtol=1e-5)
-    np.testing.assert_allclose(losses.actor_loss(actor, critic, normalizer, batch), actor_loss,
-                               rtol=1e-5)
-    for t, o, new in zip(jax.tree.leaves(target_actor), jax.tree.leaves(actor),
-                         jax.tree.leaves(losses.polyak(target_actor, actor))):
+    np.testing.assert_allclose(losses.actor_loss(actor, critic, normalizer, batch), actor_loss, rtol=1e-5)
+    for t, o, new in zip(
+        jax.tree.leaves(target_actor), jax.tree.leaves(actor), jax.tree.leaves(losses.polyak(target_actor, actor))
+    ):
         np.testing.assert_allclose(new, 0.9 * np.asarray(t) + 0.1 * np.asarray(o), rtol=1e-6)
 
 
 # --- replay buffer ---------------------------------------------------------------------
 def _transitions(values):
     v = jnp.asarray(values, jnp.float32)
-    return replay.Transition(obs=v[:, None], action=-v[:, None], reward=v, next_obs=v[:, None] + 0.5,
-                             terminated=jnp.zeros_like(v))
+    return replay.Transition(
+        obs=v[:, None], action=-v[:, None], reward=v, next_obs=v[:, None] + 0.5, terminated=jnp.zeros_like(v)
+    )
 
 
 def test_replay_buffer_wraps_around_and_samples_only_filled_slots():
@@ -237,8 +254,7 @@ def test_replay_buffer_wraps_around_and_samples_only_filled_slots():
 
 # --- probe environments with known optimal Q --------------------------------------------
 def test_bandit_learns_optimal_action_and_q():
-    config = learner.TD3Config(**{**TINY, "critic_hidden": (64, 64)}, grad_updates_per_step=4,
-                             gamma=0.9, seed=1)
+    config = learner.TD3Config(**{**TINY, "critic_hidden": (64, 64)}, grad_updates_per_step=4, gamma=0.9, seed=1)
     env = BanditEnv()
     ts, metrics = _train(env, config, chunks=2, iterations=300)
     obs = np.linspace(-0.9, 0.9, 7, dtype=np.float32)[:, None]
@@ -246,8 +262,9 @@ def test_bandit_learns_optimal_action_and_q():
     np.testing.assert_allclose(action, 0.5 * obs, atol=0.06)  # pi*(s) = 0.5 s
 
     def q(offset):
-        return np.asarray(networks.q(ts.learner.critic_params, ts.normalizer, jnp.asarray(obs),
-                                     jnp.asarray(0.5 * obs + offset)))
+        return np.asarray(
+            networks.q(ts.learner.critic_params, ts.normalizer, jnp.asarray(obs), jnp.asarray(0.5 * obs + offset))
+        )
 
     np.testing.assert_allclose(q(0.0), 0.0, atol=0.02)  # Q(s, a*) = 0
     for offset in (-0.3, 0.3):  # Q(s, a* +- 0.3) = -0.09

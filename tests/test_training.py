@@ -16,14 +16,28 @@ from test_td3 import ChainEnv, NanEnv  # tests/ is on sys.path (rootdir conftest
 
 pytestmark = pytest.mark.usefixtures("no_key_reuse_checks")  # tests/conftest.py: vmapped seeds
 
-SMALL = dict(num_envs=4, batch_size=16, buffer_capacity=256, warmup_steps=16,
-             actor_hidden=(8, 8), critic_hidden=(8, 8), action_scale=1.0, seed=3)
+SMALL = dict(
+    num_envs=4,
+    batch_size=16,
+    buffer_capacity=256,
+    warmup_steps=16,
+    actor_hidden=(8, 8),
+    critic_hidden=(8, 8),
+    action_scale=1.0,
+    seed=3,
+)
 CHUNK = 5  # iterations per chunk: 20 env steps of the 4 envs
 
 
 def _run_config(**changes):
-    return training.RunConfig(**{"total_env_steps": 3 * CHUNK * SMALL["num_envs"],
-                                 "chunk_iterations": CHUNK, "checkpoint_every_chunks": 1, **changes})
+    return training.RunConfig(
+        **{
+            "total_env_steps": 3 * CHUNK * SMALL["num_envs"],
+            "chunk_iterations": CHUNK,
+            "checkpoint_every_chunks": 1,
+            **changes,
+        }
+    )
 
 
 def _abstract(env, config, seeds=1):
@@ -48,8 +62,7 @@ def _assert_same_state(a, b):
 
 
 def _rows(run_dir, skip=("wall_clock_s", "steps_per_s")):
-    return [{k: v for k, v in r.items() if k not in skip}
-            for r in csv.DictReader((run_dir / "log.csv").open())]
+    return [{k: v for k, v in r.items() if k not in skip} for r in csv.DictReader((run_dir / "log.csv").open())]
 
 
 def test_one_seed_is_the_unbatched_learner(straight_run):
@@ -100,9 +113,8 @@ def test_resume_falls_back_past_a_corrupt_checkpoint(tmp_path, straight_run, cap
     step and the file, sets it aside, and continues exactly from the older one."""
     env, config, straight_dir, straight = straight_run
     run_dir = _two_checkpoints(straight_dir, tmp_path)
-    data = max((run_dir / "checkpoints" / "40" / checkpoint.STATE / "d").iterdir(),
-               key=lambda f: f.stat().st_size)
-    data.write_bytes(data.read_bytes()[:data.stat().st_size // 2])
+    data = max((run_dir / "checkpoints" / "40" / checkpoint.STATE / "d").iterdir(), key=lambda f: f.stat().st_size)
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
 
     abstract = _abstract(env, config)
     restored = checkpoint.load(run_dir, abstract)  # read only: nothing moved
@@ -130,8 +142,7 @@ def test_resume_from_a_chosen_step(tmp_path, straight_run, capsys):
     run_dir = _two_checkpoints(straight_dir, tmp_path)
     with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 30 .* saved steps: \[20, 40\]"):
         training.train(env, config, _run_config(), run_dir, resume=True, resume_step=30, progress=False)
-    resumed = training.train(env, config, _run_config(), run_dir, resume=True, resume_step=20,
-                             progress=False).state
+    resumed = training.train(env, config, _run_config(), run_dir, resume=True, resume_step=20, progress=False).state
     assert f"moved checkpoint 40 to {run_dir / 'checkpoints' / '40.rolled_back'}" in capsys.readouterr().err
     _assert_same_state(straight, resumed)
     assert _rows(run_dir) == _rows(straight_dir)

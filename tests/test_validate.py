@@ -73,8 +73,7 @@ def test_ground_reaction_force_against_subject01(model, natural):
     of the physics-fidelity issue (IK angles as measured gave vertical r 0.91, peaks
     +28 %, a 1.93 BW pair maximum, horizontal r 0.31 and peaks 4.8 x)."""
     period, info = natural
-    grf = validate.grf_comparison(validate.simulated_forces(model, info, period, CYCLES),
-                                  validate.measured_forces())
+    grf = validate.grf_comparison(validate.simulated_forces(model, info, period, CYCLES), validate.measured_forces())
     b = validate.BOUNDS
     for foot in grf["feet"].values():
         assert abs(foot["stance_fraction_sim"] - foot["stance_fraction_measured"]) <= b["stance_fraction_error"]
@@ -95,8 +94,9 @@ def test_halving_dt_changes_little(model):
     peaks within 5 %."""
     fine = physics.CoupledModel(config=physics.PhysicsConfig(dt_s=model.dt / 2))
     period = constants.period_from_speed_kmh(4.2)
-    rows = [validate.substep_signals(m, validate.passive_substeps(m, [period], 2), [period], 2)[0]
-            for m in (model, fine)]
+    rows = [
+        validate.substep_signals(m, validate.passive_substeps(m, [period], 2), [period], 2)[0] for m in (model, fine)
+    ]
     table = validate.dt_table(rows[:1], rows[1:])[0]
     assert max(abs(v) for v in table["hei_rms_change"].values()) < validate.BOUNDS["dt_rms_change"]
     assert max(abs(v) for v in table["hei_max_change"].values()) < validate.BOUNDS["dt_max_change"]
@@ -116,8 +116,7 @@ def test_time_is_counted_not_summed(model):
 def test_knee_stop(model):
     """The exo knee stop pushes only past its angle, from zero force at contact."""
     qvel = jnp.zeros(model.mj_exo.nv)
-    at = lambda knee: model.knee_stop_torque(
-        jnp.zeros(model.mj_exo.nv).at[model.knee_dofs].set(knee), qvel)[0]
+    at = lambda knee: model.knee_stop_torque(jnp.zeros(model.mj_exo.nv).at[model.knee_dofs].set(knee), qvel)[0]
     np.testing.assert_allclose(np.asarray(at(constants.EXO_KNEE_STOP_RAD + 0.01)), 0.0)
     np.testing.assert_allclose(np.asarray(at(constants.EXO_KNEE_STOP_RAD)), 0.0, atol=1e-6)
     pushed = np.asarray(at(constants.EXO_KNEE_STOP_RAD - 0.02))

@@ -29,14 +29,22 @@ def installed(tmp_path_factory):
     """(site dir holding the installed wheel, env for a subprocess that imports it)."""
     wheels, site = tmp_path_factory.mktemp("wheels"), tmp_path_factory.mktemp("site")
     shutil.rmtree(REPO_DIR / "build", ignore_errors=True)  # setuptools reuses build/lib, stale modules too
-    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--wheel-dir", str(wheels),
-          str(REPO_DIR)], cwd=wheels, env=dict(os.environ), timeout=600)
-    wheel, = wheels.glob("lehpa_mjx-*.whl")
+    _run(
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--wheel-dir", str(wheels), str(REPO_DIR)],
+        cwd=wheels,
+        env=dict(os.environ),
+        timeout=600,
+    )
+    (wheel,) = wheels.glob("lehpa_mjx-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "lehpa_mjx/sim/physics.py" in names and "lehpa_mjx/sim/models/scene.xml" in names
     assert "lehpa_mjx/physics.py" not in names and not [n for n in names if n.startswith("lehpa_mjx/models/")]
-    _run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site), str(wheel)],
-         cwd=wheels, env=dict(os.environ), timeout=300)
+    _run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site), str(wheel)],
+        cwd=wheels,
+        env=dict(os.environ),
+        timeout=300,
+    )
     # PYTHONPATH puts the installed copy ahead of the checkout's editable finder.
     env = dict(os.environ, PYTHONPATH=str(site), LEHPA_COMPILATION_CACHE="off")
     return site, env
@@ -44,22 +52,41 @@ def installed(tmp_path_factory):
 
 def test_wheel_ships_its_data_and_runs_outside_the_checkout(installed, tmp_path):
     site, env = installed
-    where = _run([sys.executable, "-c", "import lehpa_mjx.sim.constants as c, lehpa_mjx.env as e; print(c.__file__, "
-                  "c.MODELS_DIR, c.CONFIGS_DIR, c.IN_CHECKOUT, e.load_delta('measured')[0])"],
-                 cwd=tmp_path, env=env, timeout=120).stdout.split()
+    where = _run(
+        [
+            sys.executable,
+            "-c",
+            "import lehpa_mjx.sim.constants as c, lehpa_mjx.env as e; print(c.__file__, "
+            "c.MODELS_DIR, c.CONFIGS_DIR, c.IN_CHECKOUT, e.load_delta('measured')[0])",
+        ],
+        cwd=tmp_path,
+        env=env,
+        timeout=120,
+    ).stdout.split()
     assert where[0].startswith(str(site)) and where[3] == "False", where  # not the checkout's copy
     measured = json.loads((REPO_DIR / "models" / "delta_measured.json").read_text())["delta_measured"]
     assert abs(float(where[4]) - measured["T_pitch"]) < 1e-5  # the measured Delta, read from the wheel
     assert where[1] == str(site / "lehpa_mjx" / "sim" / "models") and where[2] == str(site / "lehpa_mjx" / "configs")
-    for name in ("scene.xml", "human.xml", "exo.xml", "delta_measured.json", "gait/subject01_walk_IK.mot",
-                 "gait/subject01_walk_grf.mot", "gait/reference_correction.json",
-                 "anthropometry/deleva1996_male.csv"):
+    for name in (
+        "scene.xml",
+        "human.xml",
+        "exo.xml",
+        "delta_measured.json",
+        "gait/subject01_walk_IK.mot",
+        "gait/subject01_walk_grf.mot",
+        "gait/reference_correction.json",
+        "anthropometry/deleva1996_male.csv",
+    ):
         assert (site / "lehpa_mjx" / "sim" / "models" / name).is_file(), name
     assert (site / "lehpa_mjx" / "configs" / "best.json").is_file()
 
     out = tmp_path / "eval"
-    _run([sys.executable, "-m", "lehpa_mjx.eval", "--policy", str(BEST), "--cycles", "1", "--out", str(out)],
-         cwd=tmp_path, env=env, timeout=900)
+    _run(
+        [sys.executable, "-m", "lehpa_mjx.eval", "--policy", str(BEST), "--cycles", "1", "--out", str(out)],
+        cwd=tmp_path,
+        env=env,
+        timeout=900,
+    )
     report = json.loads((out / "report.json").read_text())
     assert 0.0 < report["global_ratio"] < 1.0 and 0.0 < report["oracle_global_ratio"] < 1.0
     assert not (tmp_path / "runs").exists() and not any(site.glob("**/runs"))

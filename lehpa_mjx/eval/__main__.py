@@ -26,8 +26,10 @@ def load_policy(spec: str):
 
     path = pathlib.Path(spec)
     if not path.exists():
-        raise FileNotFoundError(f"--policy {spec!r}: no such file or directory "
-                                f"(expected 'passive', 'oracle', a run/checkpoint dir or an exported dir)")
+        raise FileNotFoundError(
+            f"--policy {spec!r}: no such file or directory "
+            f"(expected 'passive', 'oracle', a run/checkpoint dir or an exported dir)"
+        )
     if (path / policy_numpy.MANIFEST_NAME).exists():
         fn, manifest = export.load_jnp(path)
         kind = "exported"
@@ -45,8 +47,9 @@ def load_policy(spec: str):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--policy", required=True,
-                        help="passive, oracle, a training run or checkpoint dir, or an exported policy dir")
+    parser.add_argument(
+        "--policy", required=True, help="passive, oracle, a training run or checkpoint dir, or an exported policy dir"
+    )
     parser.add_argument("--speeds", type=float, nargs="+", default=list(constants.EVAL_SPEEDS_KMH))
     parser.add_argument("--cycles", type=int, default=constants.EVAL_CYCLES)
     parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "eval", help="default runs/eval")
@@ -67,12 +70,23 @@ def main(argv=None):
 
     under_test = {"passive": 0, "oracle": 1}.get(args.policy, 2)
     summary = metrics.summarise(
-        result.rms[under_test], result.rms[0], terminated=result.terminated[under_test].tolist(),
-        speeds_kmh=tuple(args.speeds), policy=identity,
-        config={"env": env_config.to_dict(), "cycles": args.cycles, "warmup_cycles": 1})
-    summary["oracle_global_ratio"] = float(metrics.global_ratio(
-        dict(zip(constants.HEI_COMPONENTS, metrics.weighted_ratio(
-            metrics.normalised_ratio(result.rms[1], result.rms[0]).T)))))
+        result.rms[under_test],
+        result.rms[0],
+        terminated=result.terminated[under_test].tolist(),
+        speeds_kmh=tuple(args.speeds),
+        policy=identity,
+        config={"env": env_config.to_dict(), "cycles": args.cycles, "warmup_cycles": 1},
+    )
+    summary["oracle_global_ratio"] = float(
+        metrics.global_ratio(
+            dict(
+                zip(
+                    constants.HEI_COMPONENTS,
+                    metrics.weighted_ratio(metrics.normalised_ratio(result.rms[1], result.rms[0]).T),
+                )
+            )
+        )
+    )
     summary["wall_clock_s"] = elapsed
     summary["device"] = jax.devices()[0].device_kind
     args.out.mkdir(parents=True, exist_ok=True)
@@ -85,11 +99,14 @@ def main(argv=None):
     report.plot_hei_over_cycle(args.out / "hei_over_cycle.png", phase, forces)
     phase, exo = protocol.fold_cycle(result, nominal, result.exo_angles[under_test, nominal])
     _, human = protocol.fold_cycle(result, nominal, result.human_angles[nominal])
-    report.plot_joint_angles_over_cycle(args.out / "joint_angles_over_cycle.png", phase, exo, human,
-                                        constants.ACTION_JOINTS)
+    report.plot_joint_angles_over_cycle(
+        args.out / "joint_angles_over_cycle.png", phase, exo, human, constants.ACTION_JOINTS
+    )
     print((args.out / "table.md").read_text())
-    print(f"lambda* = {summary['global_ratio']:.3f} (oracle {summary['oracle_global_ratio']:.3f}); "
-          f"{elapsed:.1f} s on {summary['device']}; wrote {args.out}")
+    print(
+        f"lambda* = {summary['global_ratio']:.3f} (oracle {summary['oracle_global_ratio']:.3f}); "
+        f"{elapsed:.1f} s on {summary['device']}; wrote {args.out}"
+    )
     return 0
 
 

@@ -28,7 +28,7 @@ def _left_to_right():
     mirror = {}
     for i, interface in enumerate(constants.REWARD_INTERFACES):
         if interface.startswith("left_"):
-            r = constants.REWARD_INTERFACES.index("right_" + interface[len("left_"):])
+            r = constants.REWARD_INTERFACES.index("right_" + interface[len("left_") :])
             for j_left, j_right in zip(constants.REWARD_COMPONENTS[i], constants.REWARD_COMPONENTS[r]):
                 mirror[constants.HEI_COMPONENTS[j_left]] = constants.HEI_COMPONENTS[j_right]
     return mirror
@@ -152,9 +152,16 @@ def _finite_or_none(x):
     return x if math.isfinite(x) else None
 
 
-def summarise(rms_policy, rms_passive, *, terminated=None,
-              speeds_kmh=constants.EVAL_SPEEDS_KMH, mu=constants.EVAL_SPEED_WEIGHTS,
-              policy="unspecified", config=None):
+def summarise(
+    rms_policy,
+    rms_passive,
+    *,
+    terminated=None,
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    mu=constants.EVAL_SPEED_WEIGHTS,
+    policy="unspecified",
+    config=None,
+):
     """The evaluation summary (the content of report.json) from per-speed RMS arrays.
 
     Args:

@@ -90,24 +90,32 @@ class _StepRecord(NamedTuple):
 
 def rollout(env, action_fn, state, n_steps: int) -> tuple:
     """(final state, _StepRecord with a leading step axis) of `n_steps` policy steps."""
+
     def body(s, _):
         s = env.step(s, action_fn(s))
         phys = s.pipeline_state.physics
         recorded = "hei_substeps" in s.info
         return s, _StepRecord(
             s.info["hei_sq_mean"],
-            s.info["hei_substeps"] if recorded else s.obs[len(constants.EXO_SIGNALS):len(constants.OBSERVATION_NAMES)],
+            s.info["hei_substeps"]
+            if recorded
+            else s.obs[len(constants.EXO_SIGNALS) : len(constants.OBSERVATION_NAMES)],
             s.info["grf_substeps"] if recorded else jnp.zeros((0,)),
-            s.metrics["termination"], phys.exo_qpos[env.joint_dof],
-            env.human_angles(s.pipeline_state)[env_lib.HUMAN_ANGLE_INDEX], phys.time_s)
+            s.metrics["termination"],
+            phys.exo_qpos[env.joint_dof],
+            env.human_angles(s.pipeline_state)[env_lib.HUMAN_ANGLE_INDEX],
+            phys.time_s,
+        )
+
     return jax.lax.scan(body, state, None, length=n_steps)
 
 
 def _sweep_config(env_config, control, record_substep_hei):
     """The sweep's env: the nominal condition (no randomisation: exact, instant sensors,
     the default wearer and gait; lehpa_mjx.robustness runs the others), no time limit."""
-    return dataclasses.replace(env_config, control=control, time_limit=False, randomization=None,
-                               record_substep_hei=record_substep_hei)
+    return dataclasses.replace(
+        env_config, control=control, time_limit=False, randomization=None, record_substep_hei=record_substep_hei
+    )
 
 
 def _pd_env(env_config, model=None, record_substep_hei=False):
@@ -116,8 +124,7 @@ def _pd_env(env_config, model=None, record_substep_hei=False):
 
 def _start_states(env, plan: _Plan):
     """Phase 0 (right heel strike) at each speed's period: (n_speeds,) env states."""
-    return jax.vmap(env.reset_to)(jnp.zeros(len(plan.periods)),
-                                  jnp.asarray(plan.periods, jnp.float32))
+    return jax.vmap(env.reset_to)(jnp.zeros(len(plan.periods)), jnp.asarray(plan.periods, jnp.float32))
 
 
 def _rms_in_window(hei_sq, measured):
@@ -126,9 +133,15 @@ def _rms_in_window(hei_sq, measured):
     return ((hei_sq * window).sum(axis=-2) / window.sum(axis=-2)) ** 0.5  # numpy or jnp
 
 
-def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
-              speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = constants.EVAL_CYCLES,
-              warmup_cycles: int = 1, model=None, progress: bool = False) -> SweepResult:
+def run_sweep(
+    policy_fn: Optional[Callable],
+    env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    cycles: int = constants.EVAL_CYCLES,
+    warmup_cycles: int = 1,
+    model=None,
+    progress: bool = False,
+) -> SweepResult:
     """Passive, oracle and (if given) `policy_fn(obs (n_obs,)) -> action (4,)` at each speed;
     `progress`: a compile line and a bar over the policy steps (on stderr)."""
     pd_env = _pd_env(env_config, model, record_substep_hei=True)
@@ -152,17 +165,28 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
 
     def advance(states):  # SWEEP_CHUNK_STEPS policy steps of every controller at every speed
         pd_states, passive_states = states
-        pd_states, pd_out = jax.vmap(lambda flag, st: jax.vmap(
-            lambda s: rollout(pd_env, lambda x: pd_action(x, flag), s, SWEEP_CHUNK_STEPS))(st))(
-                use_oracle, pd_states)
-        passive_states, passive_out = jax.vmap(lambda s: rollout(
-            passive_env, passive_env.passive_policy, s, SWEEP_CHUNK_STEPS))(passive_states)
+        pd_states, pd_out = jax.vmap(
+            lambda flag, st: jax.vmap(lambda s: rollout(pd_env, lambda x: pd_action(x, flag), s, SWEEP_CHUNK_STEPS))(st)
+        )(use_oracle, pd_states)
+        passive_states, passive_out = jax.vmap(
+            lambda s: rollout(passive_env, passive_env.passive_policy, s, SWEEP_CHUNK_STEPS)
+        )(passive_states)
         return (pd_states, passive_states), jax.tree.map(
-            lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out)
+            lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out
+        )
 
     what = f"the sweep ({len(plan.periods)} speeds x {len(names)} controllers, {cycles} cycles each)"
-    _, out = progress_lib.run_chunked(advance, jax.jit(start)(), plan.n_steps, SWEEP_CHUNK_STEPS,
-                                      what=what, unit="step", label="sweep", axis=2, enabled=progress)
+    _, out = progress_lib.run_chunked(
+        advance,
+        jax.jit(start)(),
+        plan.n_steps,
+        SWEEP_CHUNK_STEPS,
+        what=what,
+        unit="step",
+        label="sweep",
+        axis=2,
+        enabled=progress,
+    )
     rms = _rms_in_window(out.hei_sq_mean, plan.measured)
     terminated = ((out.termination > 0) & plan.alive_window[None]).any(axis=2)
     time_s = out.time_s[0]
@@ -172,14 +196,30 @@ def run_sweep(policy_fn: Optional[Callable], env_config: env_lib.EnvConfig = env
     substep_time = step_start[..., None] + pd_env.model.dt * np.arange(substeps)
     substep_phase = (substep_time / plan.periods[:, None, None]).reshape(len(plan.periods), -1) % 1.0
     per_substep = lambda x: x.reshape(x.shape[0], x.shape[1], -1, x.shape[-1])
-    return SweepResult(tuple(names), tuple(speeds_kmh), rms, terminated, phase, plan.measured,
-                       per_substep(out.hei), per_substep(out.grf_n), substep_phase, out.exo_angles,
-                       out.human_angles[0], cycles)
+    return SweepResult(
+        tuple(names),
+        tuple(speeds_kmh),
+        rms,
+        terminated,
+        phase,
+        plan.measured,
+        per_substep(out.hei),
+        per_substep(out.grf_n),
+        substep_phase,
+        out.exo_angles,
+        out.human_angles[0],
+        cycles,
+    )
 
 
-def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
-                      speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = constants.EVAL_CYCLES,
-                      warmup_cycles: int = 1, model=None) -> Callable:
+def make_policy_sweep(
+    policy_apply: Callable,
+    env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    cycles: int = constants.EVAL_CYCLES,
+    warmup_cycles: int = 1,
+    model=None,
+) -> Callable:
     """The policy part of `run_sweep` as a pure function of the policy's parameters, for
     evaluations during training (one compile; vmap it over seeds):
     `sweep(params) -> (rms (n_speeds, 11), terminated (n_speeds,) bool)` of
@@ -191,6 +231,7 @@ def make_policy_sweep(policy_apply: Callable, env_config: env_lib.EnvConfig = en
     def sweep(params):
         def one_speed(state):
             return rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)[1]
+
         out = jax.vmap(one_speed)(_start_states(pd_env, plan))
         terminated = jnp.any((out.termination > 0) & plan.alive_window, axis=-1)
         return _rms_in_window(out.hei_sq_mean, plan.measured), terminated
@@ -217,5 +258,3 @@ def fold_cycle(result: SweepResult, speed_index: int, values: np.ndarray):
     last = window[-per_cycle:]
     order = np.argsort(phase[last])
     return phase[last][order], values[last][order]
-
-

@@ -21,9 +21,17 @@ PASSIVE_COLOR = "tab:gray"
 POLICY_COLOR = "tab:blue"
 # Display names (matplotlib mathtext) of the HEI components.
 LATEX_NAMES = {
-    "T_pitch": r"$T_{pitch}$", "F_S": r"$F_S$", "F_V": r"$F_V$",
-    "F_nRT": r"$F_{nRT}$", "F_tRT": r"$F_{tRT}$", "F_nRS": r"$F_{nRS}$", "F_tRS": r"$F_{tRS}$",
-    "F_nLT": r"$F_{nLT}$", "F_tLT": r"$F_{tLT}$", "F_nLS": r"$F_{nLS}$", "F_tLS": r"$F_{tLS}$",
+    "T_pitch": r"$T_{pitch}$",
+    "F_S": r"$F_S$",
+    "F_V": r"$F_V$",
+    "F_nRT": r"$F_{nRT}$",
+    "F_tRT": r"$F_{tRT}$",
+    "F_nRS": r"$F_{nRS}$",
+    "F_tRS": r"$F_{tRS}$",
+    "F_nLT": r"$F_{nLT}$",
+    "F_tLT": r"$F_{tLT}$",
+    "F_nLS": r"$F_{nLS}$",
+    "F_tLS": r"$F_{tLS}$",
 }
 RMS_FIGURES = {  # file -> (title, interface name in constants.REWARD_INTERFACES)
     "rms_back.png": ("HEI RMS at the back (cf. paper Fig. 8)", "back"),
@@ -62,10 +70,11 @@ def _paper_available(summary):
 
 def _ratio_table(summary, names, paper):
     speeds, terminated = summary["speeds_kmh"], summary["terminated"]
-    header = ["F"] + [
-        f"λ{s + 1} {v:g} km/h" + (f" {TERMINATED_MARK}" if terminated[s] else "")
-        for s, v in enumerate(speeds)
-    ] + ["λ̄ (Eq. 8)"]
+    header = (
+        ["F"]
+        + [f"λ{s + 1} {v:g} km/h" + (f" {TERMINATED_MARK}" if terminated[s] else "") for s, v in enumerate(speeds)]
+        + ["λ̄ (Eq. 8)"]
+    )
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name in names:
         comp = summary["components"][name]
@@ -98,8 +107,11 @@ def format_table(summary):
     lines += [
         "Ratio λ = RMS(policy) / RMS(passive) per speed (Eq. 7) and weighted average λ̄ "
         f"with μ = {summary['speed_weights']} (Eq. 8)."
-        + (" Paper's Table 4 value in parentheses." if paper else
-           " Speeds differ from the paper's: no paper values shown."),
+        + (
+            " Paper's Table 4 value in parentheses."
+            if paper
+            else " Speeds differ from the paper's: no paper values shown."
+        ),
         "",
     ]
     lines += _ratio_table(summary, metrics.TABLE4_COMPONENTS, paper)
@@ -115,15 +127,15 @@ def format_table(summary):
     lines += _ratio_table(summary, metrics.LEFT_COMPONENTS, paper=False)
     lines += [
         "",
-        f"**Global ratio λ\\* with each leg's own ratios: "
-        f"{_fmt(summary['global_ratio_both_legs'], 3)}{mark}**",
+        f"**Global ratio λ\\* with each leg's own ratios: {_fmt(summary['global_ratio_both_legs'], 3)}{mark}**",
         "",
         "## RMS values (Eq. 6): policy / passive",
         "",
     ]
     speeds = summary["speeds_kmh"]
-    header = ["F", "unit"] + [f"{v:g} km/h" + (f" {TERMINATED_MARK}" if t else "")
-                              for v, t in zip(speeds, summary["terminated"])]
+    header = ["F", "unit"] + [
+        f"{v:g} km/h" + (f" {TERMINATED_MARK}" if t else "") for v, t in zip(speeds, summary["terminated"])
+    ]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, comp in summary["components"].items():
         cells = [f"{p:.2f} / {q:.2f}" for p, q in zip(comp["rms_policy"], comp["rms_passive"])]
@@ -134,8 +146,15 @@ def format_table(summary):
 def _mark_terminated(ax, speeds, terminated):
     for x, t in zip(range(len(speeds)), terminated):
         if t:
-            ax.annotate(f"{TERMINATED_MARK} terminated", (x, 1.0), xycoords=("data", "axes fraction"),
-                        ha="center", va="bottom", color="tab:red", fontsize=8)
+            ax.annotate(
+                f"{TERMINATED_MARK} terminated",
+                (x, 1.0),
+                xycoords=("data", "axes fraction"),
+                ha="center",
+                va="bottom",
+                color="tab:red",
+                fontsize=8,
+            )
 
 
 def plot_rms_interface(out_path, summary, interface, title):
@@ -150,8 +169,15 @@ def plot_rms_interface(out_path, summary, interface, title):
     for ax, name in zip(axes, names):
         comp = summary["components"][name]
         ax.bar(x - width / 2, comp["rms_passive"], width, label="passive", color=PASSIVE_COLOR)
-        ax.bar(x + width / 2, comp["rms_policy"], width, label="policy", color=POLICY_COLOR,
-               hatch=["//" if t else "" for t in terminated], edgecolor="white")
+        ax.bar(
+            x + width / 2,
+            comp["rms_policy"],
+            width,
+            label="policy",
+            color=POLICY_COLOR,
+            hatch=["//" if t else "" for t in terminated],
+            edgecolor="white",
+        )
         ax.set_xticks(x, [f"{s:g}" for s in speeds])
         ax.set_xlabel("walking speed (km/h)")
         ax.set_ylabel(f"RMS of {LATEX_NAMES[name]} ({_unit(name)})")
@@ -182,7 +208,7 @@ def plot_ratios(out_path, summary):
     for ax, (title, names, source) in zip(axes, panels):
         for name in names:
             if source == "paper":
-                lam = constants.PAPER_TABLE4[name][:len(speeds)]
+                lam = constants.PAPER_TABLE4[name][: len(speeds)]
             else:
                 lam = [np.nan if v is None else v for v in summary["components"][name]["ratio"]]
             ax.plot(speeds, lam, marker="o", color=colors[name], label=LATEX_NAMES[name])

@@ -61,8 +61,12 @@ class Evaluation:
 
     @property
     def best_targets_met(self) -> bool:
-        return (self.completed and self.global_ratio <= BEST_TARGET_GLOBAL_RATIO
-                and self.max_ratio < 1.0 and self.max_weighted_ratio <= 1.0)
+        return (
+            self.completed
+            and self.global_ratio <= BEST_TARGET_GLOBAL_RATIO
+            and self.max_ratio < 1.0
+            and self.max_weighted_ratio <= 1.0
+        )
 
     def score(self) -> tuple:
         """Larger is better: targets met, all speeds completed, lower lambda*."""
@@ -71,8 +75,13 @@ class Evaluation:
 
 def evaluation(rms_policy, rms_passive, terminated) -> Evaluation:
     ratios, weighted, lam = metrics.ratios_and_global(rms_policy, rms_passive)
-    return Evaluation(np.asarray(rms_policy, np.float64), ratios, weighted,
-                      lam if math.isfinite(lam) else math.inf, np.asarray(terminated, bool))
+    return Evaluation(
+        np.asarray(rms_policy, np.float64),
+        ratios,
+        weighted,
+        lam if math.isfinite(lam) else math.inf,
+        np.asarray(terminated, bool),
+    )
 
 
 class NothingToExport(RuntimeError):
@@ -94,20 +103,39 @@ class Snapshot:
     params: dict  # {"actor": ..., "normalizer": ...} as numpy trees
 
     def host_state(self) -> dict:
-        return {"env_steps": self.env_steps, "wall_clock_s": self.wall_clock_s,
-                "rms": self.evaluation.rms.tolist(), "terminated": self.evaluation.terminated.tolist()}
+        return {
+            "env_steps": self.env_steps,
+            "wall_clock_s": self.wall_clock_s,
+            "rms": self.evaluation.rms.tolist(),
+            "terminated": self.evaluation.terminated.tolist(),
+        }
 
 
-CURVE_COLUMNS = (("seed", "wall_clock_s", "env_steps", "global_ratio", "all_speeds_completed",
-                  "max_ratio", "max_weighted_ratio", "paper_target_met", "best_targets_met")
-                 + tuple(f"lambda_bar_{n}" for n in constants.HEI_COMPONENTS))
+CURVE_COLUMNS = (
+    "seed",
+    "wall_clock_s",
+    "env_steps",
+    "global_ratio",
+    "all_speeds_completed",
+    "max_ratio",
+    "max_weighted_ratio",
+    "paper_target_met",
+    "best_targets_met",
+) + tuple(f"lambda_bar_{n}" for n in constants.HEI_COMPONENTS)
 
 
 def _curve_row(seed, wall, env_steps, ev: Evaluation) -> dict:
-    row = {"seed": seed, "wall_clock_s": round(wall, 2), "env_steps": env_steps,
-           "global_ratio": ev.global_ratio, "all_speeds_completed": ev.completed,
-           "max_ratio": ev.max_ratio, "max_weighted_ratio": ev.max_weighted_ratio,
-           "paper_target_met": ev.paper_target_met, "best_targets_met": ev.best_targets_met}
+    row = {
+        "seed": seed,
+        "wall_clock_s": round(wall, 2),
+        "env_steps": env_steps,
+        "global_ratio": ev.global_ratio,
+        "all_speeds_completed": ev.completed,
+        "max_ratio": ev.max_ratio,
+        "max_weighted_ratio": ev.max_weighted_ratio,
+        "paper_target_met": ev.paper_target_met,
+        "best_targets_met": ev.best_targets_met,
+    }
     row.update({f"lambda_bar_{n}": float(v) for n, v in zip(constants.HEI_COMPONENTS, ev.weighted)})
     return row
 
@@ -126,11 +154,17 @@ class PaperEvaluation:
     def __init__(self, env, config, name: str):
         self.env, self.config, self.name = env, config, name
         self.seeds, self.cycles = config.run.seeds, config.run.eval_cycles
-        networks = td3_lib.make_networks_for(env.observation_size, env.action_size, config.td3,
-                                             env.mirror_indices)
-        self.sweep = jax.jit(jax.vmap(protocol.make_policy_sweep(
-            lambda p, obs: networks.policy(p["actor"], p["normalizer"], obs), config.env,
-            cycles=self.cycles, model=env.model)))
+        networks = td3_lib.make_networks_for(env.observation_size, env.action_size, config.td3, env.mirror_indices)
+        self.sweep = jax.jit(
+            jax.vmap(
+                protocol.make_policy_sweep(
+                    lambda p, obs: networks.policy(p["actor"], p["normalizer"], obs),
+                    config.env,
+                    cycles=self.cycles,
+                    model=env.model,
+                )
+            )
+        )
         self.selected: list[Optional[Snapshot]] = [None] * self.seeds
         self.first_paper_target: list = [None] * self.seeds  # (wall, env_steps) per seed
         self.last_wall = -math.inf
@@ -147,13 +181,16 @@ class PaperEvaluation:
 
     def _start_baseline(self):
         """A future of (passive RMS, oracle RMS, oracle terminated), numpy."""
+
         def sweep():
             out = protocol.run_sweep(None, self.config.env, cycles=self.cycles, model=self.env.model)
             return np.asarray(out.rms[0]), np.asarray(out.rms[1]), np.asarray(out.terminated[1])
+
         return cli.in_background(sweep)
 
-    def open_log(self, out_dir: pathlib.Path, clock, keep_until_env_steps: Optional[int],
-                 scalars: tensorboard_log.ScalarLog) -> None:
+    def open_log(
+        self, out_dir: pathlib.Path, clock, keep_until_env_steps: Optional[int], scalars: tensorboard_log.ScalarLog
+    ) -> None:
         """curve.csv (kept up to a resume's checkpoint) and the loop's TensorBoard writer."""
         self.out_dir, self.clock, self.scalars = out_dir, clock, scalars
         self.curve = training.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS, keep_until_env_steps)
@@ -173,10 +210,16 @@ class PaperEvaluation:
 
     def host_state(self) -> dict:
         passive, oracle, oracle_terminated = self._baseline()
-        return {"selected": [s.host_state() if s else None for s in self.selected],
-                "first_paper_target": self.first_paper_target, "last_wall": self.last_wall,
-                "baseline": {"passive_rms": passive.tolist(), "oracle_rms": oracle.tolist(),
-                             "oracle_terminated": oracle_terminated.tolist()}}
+        return {
+            "selected": [s.host_state() if s else None for s in self.selected],
+            "first_paper_target": self.first_paper_target,
+            "last_wall": self.last_wall,
+            "baseline": {
+                "passive_rms": passive.tolist(),
+                "oracle_rms": oracle.tolist(),
+                "oracle_terminated": oracle_terminated.tolist(),
+            },
+        }
 
     def abstract_selected(self, abstract_state):
         return _policy_params(abstract_state)
@@ -194,17 +237,16 @@ class PaperEvaluation:
             self.baseline = self._start_baseline()
         else:  # deterministic for the run's config: no second passive/oracle sweep
             self.baseline = concurrent.futures.Future()
-            self.baseline.set_result(tuple(np.asarray(saved_baseline[k]) for k in (
-                "passive_rms", "oracle_rms", "oracle_terminated")))
+            self.baseline.set_result(
+                tuple(np.asarray(saved_baseline[k]) for k in ("passive_rms", "oracle_rms", "oracle_terminated"))
+            )
         passive_rms = self.passive_and_oracle()[0]
         for k, saved in enumerate(host.get("selected", [None] * self.seeds)):
             if saved is None or selected_tree is None:
                 continue
             ev = evaluation(np.asarray(saved["rms"]), passive_rms, np.asarray(saved["terminated"]))
-            self.selected[k] = Snapshot(ev, saved["env_steps"], saved["wall_clock_s"],
-                                        _seed_slice(selected_tree, k))
-        self.first_paper_target = [tuple(t) if t else None for t in
-                                   host.get("first_paper_target", [None] * self.seeds)]
+            self.selected[k] = Snapshot(ev, saved["env_steps"], saved["wall_clock_s"], _seed_slice(selected_tree, k))
+        self.first_paper_target = [tuple(t) if t else None for t in host.get("first_paper_target", [None] * self.seeds)]
         self.last_wall = host.get("last_wall", -math.inf)
 
     # --- the evaluation's record ------------------------------------------------------
@@ -229,8 +271,10 @@ class PaperEvaluation:
             if best is None or ev.score() > best.evaluation.score():
                 self.selected[k] = Snapshot(ev, env_steps, when, _seed_slice(_policy_params(state), k))
         lams = ", ".join(f"{ev.global_ratio:.3f}{'' if ev.completed else ' (terminated)'}" for ev in evals)
-        tqdm.tqdm.write(f"[{when:6.1f} s] eval at {env_steps} env steps/seed: lambda* {lams}; "
-                        f"max lambda {max(ev.max_ratio for ev in evals):.2f}")
+        tqdm.tqdm.write(
+            f"[{when:6.1f} s] eval at {env_steps} env steps/seed: lambda* {lams}; "
+            f"max lambda {max(ev.max_ratio for ev in evals):.2f}"
+        )
 
     # --- the end of a run ----------------------------------------------------------------
     def finish(self, out_dir: pathlib.Path, outcome) -> dict:
@@ -249,8 +293,10 @@ class PaperEvaluation:
         summary = self._summary(outcome, final, best_seed, oracle)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         plot_curve(out_dir / "curve.png", out_dir / "log.csv", out_dir / "curve.csv", self.name)
-        tqdm.tqdm.write(f"[{self.clock():6.1f} s] wrote {out_dir} (training stopped at "
-                        f"{outcome.wall_clock_s:.0f} s: {outcome.stopped_by})")
+        tqdm.tqdm.write(
+            f"[{self.clock():6.1f} s] wrote {out_dir} (training stopped at "
+            f"{outcome.wall_clock_s:.0f} s: {outcome.stopped_by})"
+        )
         return summary
 
     def _export(self, out_dir: pathlib.Path, best_seed: int) -> None:
@@ -258,22 +304,40 @@ class PaperEvaluation:
         for k in [best_seed] + [j for j in range(self.seeds) if j != best_seed]:
             snap = self.selected[k]
             assert snap is not None
-            source = {"kind": "lehpa_mjx.training", "config": self.name, "seed": cfg.seed + k,
-                      "env_steps": snap.env_steps, "wall_clock_s": snap.wall_clock_s}
+            source = {
+                "kind": "lehpa_mjx.training",
+                "config": self.name,
+                "seed": cfg.seed + k,
+                "env_steps": snap.env_steps,
+                "wall_clock_s": snap.wall_clock_s,
+            }
             for target in [out_dir / f"seed{k}"] + ([out_dir] if k == best_seed else []):
-                export.export_params(target, snap.params["actor"], snap.params["normalizer"], cfg,
-                                     training_config=self.config.to_dict(),
-                                     env_config=self.config.env.to_dict(), source=source)
+                export.export_params(
+                    target,
+                    snap.params["actor"],
+                    snap.params["normalizer"],
+                    cfg,
+                    training_config=self.config.to_dict(),
+                    env_config=self.config.env.to_dict(),
+                    source=source,
+                )
 
     def _report(self, out_dir, best_seed, passive_rms, oracle) -> None:
         snap = self.selected[best_seed]
         assert snap is not None
         ev = snap.evaluation
         summary = metrics.summarise(
-            ev.rms, passive_rms, terminated=ev.terminated.tolist(),
-            policy={"kind": "exported", "path": str(out_dir), "config": self.name,
-                    "seed": self.config.td3.seed + best_seed},
-            config={"env": self.config.env.to_dict(), "cycles": self.cycles, "warmup_cycles": 1})
+            ev.rms,
+            passive_rms,
+            terminated=ev.terminated.tolist(),
+            policy={
+                "kind": "exported",
+                "path": str(out_dir),
+                "config": self.name,
+                "seed": self.config.td3.seed + best_seed,
+            },
+            config={"env": self.config.env.to_dict(), "cycles": self.cycles, "warmup_cycles": 1},
+        )
         summary["oracle_global_ratio"] = oracle.global_ratio
         summary["device"] = jax.devices()[0].device_kind
         report.write_report(out_dir, summary)
@@ -282,16 +346,25 @@ class PaperEvaluation:
         selected = [s for s in self.selected if s is not None]
         reached = [t for t in self.first_paper_target if t is not None]
         summary = {
-            "config": self.name, "description": self.config.description, "seeds": self.seeds,
-            "device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
-            "date": time.strftime("%Y-%m-%d"), "time_budget_s": self.config.run.time_budget_s,
+            "config": self.name,
+            "description": self.config.description,
+            "seeds": self.seeds,
+            "device": jax.devices()[0].device_kind,
+            "backend": jax.default_backend(),
+            "date": time.strftime("%Y-%m-%d"),
+            "time_budget_s": self.config.run.time_budget_s,
             "total_env_steps": self.config.run.total_env_steps,
-            "stopped_by": outcome.stopped_by, "train_wall_clock_s": outcome.wall_clock_s,
-            "wall_clock_s": self.clock(), "env_steps_per_seed": outcome.env_steps,
-            "eval_cycles": self.cycles, "oracle_global_ratio": oracle.global_ratio,
-            "targets": {"paper": f"lambda* <= {PAPER_TARGET_GLOBAL_RATIO}, no early termination",
-                        "best": f"lambda* <= {BEST_TARGET_GLOBAL_RATIO}, every Table 4 lambda < 1 at "
-                                "every speed and lambda_bar <= 1, no early termination"},
+            "stopped_by": outcome.stopped_by,
+            "train_wall_clock_s": outcome.wall_clock_s,
+            "wall_clock_s": self.clock(),
+            "env_steps_per_seed": outcome.env_steps,
+            "eval_cycles": self.cycles,
+            "oracle_global_ratio": oracle.global_ratio,
+            "targets": {
+                "paper": f"lambda* <= {PAPER_TARGET_GLOBAL_RATIO}, no early termination",
+                "best": f"lambda* <= {BEST_TARGET_GLOBAL_RATIO}, every Table 4 lambda < 1 at "
+                "every speed and lambda_bar <= 1, no early termination",
+            },
             "time_to_paper_target_s": [t[0] if t else None for t in self.first_paper_target],
             "env_steps_to_paper_target": [t[1] if t else None for t in self.first_paper_target],
             "final": seed_summary(final) if final is not None else None,
@@ -299,8 +372,10 @@ class PaperEvaluation:
             "selected_env_steps": [s.env_steps for s in selected],
             "selected_wall_clock_s": [s.wall_clock_s for s in selected],
             "best_seed": best_seed,
-            "exported": {"seed": self.config.td3.seed + best_seed,
-                         "global_ratio": selected[best_seed].evaluation.global_ratio},
+            "exported": {
+                "seed": self.config.td3.seed + best_seed,
+                "global_ratio": selected[best_seed].evaluation.global_ratio,
+            },
             "training": training_summary(self.out_dir / "log.csv"),
         }
         if reached:
@@ -310,19 +385,25 @@ class PaperEvaluation:
 
 def mean_std(values) -> dict:
     v = np.asarray(values, np.float64)
-    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
-            "min": float(v.min()), "max": float(v.max()), "values": v.tolist()}
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "values": v.tolist(),
+    }
 
 
 def seed_summary(evals: list) -> dict:
-    return {"global_ratio": mean_std([e.global_ratio for e in evals]),
-            "max_ratio": mean_std([e.max_ratio for e in evals]),
-            "max_weighted_ratio": mean_std([e.max_weighted_ratio for e in evals]),
-            "all_speeds_completed": [e.completed for e in evals],
-            "paper_target_met": [e.paper_target_met for e in evals],
-            "best_targets_met": [e.best_targets_met for e in evals],
-            "weighted_ratio": {n: mean_std([e.weighted[i] for e in evals])
-                               for i, n in enumerate(constants.HEI_COMPONENTS)}}
+    return {
+        "global_ratio": mean_std([e.global_ratio for e in evals]),
+        "max_ratio": mean_std([e.max_ratio for e in evals]),
+        "max_weighted_ratio": mean_std([e.max_weighted_ratio for e in evals]),
+        "all_speeds_completed": [e.completed for e in evals],
+        "paper_target_met": [e.paper_target_met for e in evals],
+        "best_targets_met": [e.best_targets_met for e in evals],
+        "weighted_ratio": {n: mean_std([e.weighted[i] for e in evals]) for i, n in enumerate(constants.HEI_COMPONENTS)},
+    }
 
 
 def _read(path) -> list[dict]:
@@ -343,8 +424,13 @@ def training_summary(log_path: pathlib.Path) -> dict:
     rates = [float(r["steps_per_s"]) for r in rows if r["seed"] == "0"][1:]
     out = {"env_steps_per_s": float(np.median(rates)) if rates else None}
     if by_chunk:
-        out.update({f"{c}_{end}": at(step, c) for c in ("episode_return", "termination_rate")
-                    for end, step in (("first", by_chunk[0]), ("last", by_chunk[-1]))})
+        out.update(
+            {
+                f"{c}_{end}": at(step, c)
+                for c in ("episode_return", "termination_rate")
+                for end, step in (("first", by_chunk[0]), ("last", by_chunk[-1]))
+            }
+        )
     return out
 
 
@@ -363,14 +449,14 @@ def plot_curve(out_path, log_path, curve_path, title: str) -> None:
         axes[0].plot(t, [float(r["episode_return"]) for r in rows], label=f"seed {seed}")
         axes[1].plot(t, [float(r["termination_rate"]) for r in rows])
         evals = [r for r in curve if int(r["seed"]) == seed]
-        axes[2].plot([float(r["wall_clock_s"]) for r in evals],
-                     [float(r["global_ratio"]) for r in evals], marker=".")
+        axes[2].plot([float(r["wall_clock_s"]) for r in evals], [float(r["global_ratio"]) for r in evals], marker=".")
     axes[2].axhline(PAPER_TARGET_GLOBAL_RATIO, color="k", ls="--", lw=0.8, label="paper 0.65")
     axes[2].axhline(BEST_TARGET_GLOBAL_RATIO, color="g", ls=":", lw=0.8, label="goal 0.45")
     axes[2].axhline(1.0, color="grey", lw=0.5)
     axes[2].set_ylim(0.0, 1.5)
-    for ax, label in zip(axes, ("training episode return", "training termination rate",
-                                "lambda* (Eq. 9), periodic eval")):
+    for ax, label in zip(
+        axes, ("training episode return", "training termination rate", "lambda* (Eq. 9), periodic eval")
+    ):
         ax.set_xlabel("wall clock, compile included (s)")
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)

@@ -48,14 +48,40 @@ MAX_FOOT_LENGTH_M = 0.30  # heel to toe, a shoe of the subject's size
 N_PHASES = 200
 SOLE_SAMPLES = 120
 
-PARAMETERS = ("thigh", "ankle_height", "heel", "toe", "heel_rocker_start", "heel_rocker_rise",
-              "toe_rocker_start", "toe_rocker_rise", "sole_pitch")
+PARAMETERS = (
+    "thigh",
+    "ankle_height",
+    "heel",
+    "toe",
+    "heel_rocker_start",
+    "heel_rocker_rise",
+    "toe_rocker_start",
+    "toe_rocker_rise",
+    "sole_pitch",
+)
 # Starting point (and prior) in metres / rad at the subject's scale, and the prior's scale.
-START = {"thigh": 0.4536, "ankle_height": 0.0653, "heel": -0.0835, "toe": 0.2162,
-         "heel_rocker_start": -0.0724, "heel_rocker_rise": 0.005, "toe_rocker_start": -0.0034,
-         "toe_rocker_rise": 0.0176, "sole_pitch": 0.0206}
-PRIOR_SCALE = {"thigh": 0.02, "ankle_height": 0.003, "heel": 0.02, "toe": 0.02, "heel_rocker_start": 0.03,
-               "heel_rocker_rise": 0.02, "toe_rocker_start": 0.03, "toe_rocker_rise": 0.03, "sole_pitch": 0.006}
+START = {
+    "thigh": 0.4536,
+    "ankle_height": 0.0653,
+    "heel": -0.0835,
+    "toe": 0.2162,
+    "heel_rocker_start": -0.0724,
+    "heel_rocker_rise": 0.005,
+    "toe_rocker_start": -0.0034,
+    "toe_rocker_rise": 0.0176,
+    "sole_pitch": 0.0206,
+}
+PRIOR_SCALE = {
+    "thigh": 0.02,
+    "ankle_height": 0.003,
+    "heel": 0.02,
+    "toe": 0.02,
+    "heel_rocker_start": 0.03,
+    "heel_rocker_rise": 0.02,
+    "toe_rocker_start": 0.03,
+    "toe_rocker_rise": 0.03,
+    "sole_pitch": 0.006,
+}
 PRIOR_WEIGHT = 0.3
 FLOOR_SCALE_M, DOUBLE_SUPPORT_SCALE_M, CLEARANCE_SCALE_M = 0.005, 0.001, 0.001
 
@@ -81,8 +107,13 @@ class StrideKinematics:
         pelvis = interpolate.CubicSpline(ik[:, 0], ik[:, columns], axis=0)(t0 + self.period_s * self.phase)
         self.pelvis_x, self.pelvis_z, self.pelvis_tilt = pelvis[:, 0], pelvis[:, 1], np.deg2rad(pelvis[:, 2])
         ev = stride.events
-        self.stance = np.stack([self.phase < ev["right_toe_off"],
-                                (self.phase < ev["left_toe_off"]) | (self.phase >= ev["left_heel_strike"])], 1)
+        self.stance = np.stack(
+            [
+                self.phase < ev["right_toe_off"],
+                (self.phase < ev["left_toe_off"]) | (self.phase >= ev["left_heel_strike"]),
+            ],
+            1,
+        )
 
     def sole_world(self, p: dict):
         """World (x, z) of SOLE_SAMPLES points along each foot's sole: two (n_phases, S) pairs."""
@@ -90,11 +121,13 @@ class StrideKinematics:
         ox, oz = _rot(-self.pelvis_tilt, *HIP_IN_PELVIS_M)  # OpenSim tilt + = nose up
         hip_x, hip_z = self.pelvis_x + ox, self.pelvis_z + oz
         x = np.linspace(p["heel"], p["toe"], SOLE_SAMPLES)
-        z = (-p["ankle_height"]
-             + p["heel_rocker_rise"] * np.clip((p["heel_rocker_start"] - x) / (p["heel_rocker_start"] - p["heel"]),
-                                               0, None) ** 2
-             + p["toe_rocker_rise"] * np.clip((x - p["toe_rocker_start"]) / (p["toe"] - p["toe_rocker_start"]),
-                                              0, None) ** 2)
+        z = (
+            -p["ankle_height"]
+            + p["heel_rocker_rise"]
+            * np.clip((p["heel_rocker_start"] - x) / (p["heel_rocker_start"] - p["heel"]), 0, None) ** 2
+            + p["toe_rocker_rise"]
+            * np.clip((x - p["toe_rocker_start"]) / (p["toe"] - p["toe_rocker_start"]), 0, None) ** 2
+        )
         out = []
         for side in constants.SIDES:
             thigh = self.angles[:, j["trunk_pitch"]] - self.angles[:, j[f"hip_{side}"]]
@@ -116,11 +149,13 @@ def residuals(v, kin: StrideKinematics):
     low = kin.lowest(p)
     both = kin.stance.all(1)
     r: list[Any]  # arrays and a list
-    r = [np.where(kin.stance, low + STANCE_SINKAGE_M, 0.0).ravel() / FLOOR_SCALE_M,
-         np.where(both, low[:, 0] - low[:, 1], 0.0) / DOUBLE_SUPPORT_SCALE_M,
-         np.where(~kin.stance, np.minimum(low - SWING_CLEARANCE_M, 0.0), 0.0).ravel() / CLEARANCE_SCALE_M,
-         [max(0.0, p["toe"] - p["heel"] - MAX_FOOT_LENGTH_M) / 0.001],
-         PRIOR_WEIGHT * np.array([(p[k] - START[k]) / PRIOR_SCALE[k] for k in PARAMETERS])]
+    r = [
+        np.where(kin.stance, low + STANCE_SINKAGE_M, 0.0).ravel() / FLOOR_SCALE_M,
+        np.where(both, low[:, 0] - low[:, 1], 0.0) / DOUBLE_SUPPORT_SCALE_M,
+        np.where(~kin.stance, np.minimum(low - SWING_CLEARANCE_M, 0.0), 0.0).ravel() / CLEARANCE_SCALE_M,
+        [max(0.0, p["toe"] - p["heel"] - MAX_FOOT_LENGTH_M) / 0.001],
+        PRIOR_WEIGHT * np.array([(p[k] - START[k]) / PRIOR_SCALE[k] for k in PARAMETERS]),
+    ]
     return np.concatenate([np.ravel(x) for x in r])
 
 
@@ -143,8 +178,7 @@ def fit(kin: Optional[StrideKinematics] = None) -> dict:
     lower, upper = v0 - 10 * scale, v0 + 10 * scale
     for k in ("heel_rocker_rise", "toe_rocker_rise"):
         lower[PARAMETERS.index(k)] = 0.0
-    result = optimize.least_squares(residuals, v0, bounds=(lower, upper), x_scale=scale, diff_step=1e-3,
-                                    args=(kin,))
+    result = optimize.least_squares(residuals, v0, bounds=(lower, upper), x_scale=scale, diff_step=1e-3, args=(kin,))
     p = dict(zip(PARAMETERS, result.x.tolist()))
     low = kin.lowest(p)
     both = kin.stance.all(1)
@@ -156,11 +190,14 @@ def fit(kin: Optional[StrideKinematics] = None) -> dict:
         "subject_stature_m": stature,
         "fractions_of_stature": {
             "ankle_height": (p["ankle_height"] - model_lib.ExoDesign().sole_thickness_m) / stature,
-            "heel_behind_ankle": -p["heel"] / stature, "toe_ahead_of_ankle": p["toe"] / stature,
+            "heel_behind_ankle": -p["heel"] / stature,
+            "toe_ahead_of_ankle": p["toe"] / stature,
             "heel_rocker_start": p["heel_rocker_start"] / stature,
             "heel_rocker_rise": p["heel_rocker_rise"] / stature,
-            "toe_rocker_start": p["toe_rocker_start"] / stature, "toe_rocker_rise": p["toe_rocker_rise"] / stature,
-            "sole_pitch_rad": p["sole_pitch"]},
+            "toe_rocker_start": p["toe_rocker_start"] / stature,
+            "toe_rocker_rise": p["toe_rocker_rise"] / stature,
+            "sole_pitch_rad": p["sole_pitch"],
+        },
         "double_support_gap_max_m": float(np.abs(low[both, 0] - low[both, 1]).max()),
         "double_support_gap_rms_m": float(np.sqrt(np.mean((low[both, 0] - low[both, 1]) ** 2))),
         "stance_floor_residual_rms_m": float(np.sqrt(np.mean((low[kin.stance] + STANCE_SINKAGE_M) ** 2))),

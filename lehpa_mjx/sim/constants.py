@@ -104,9 +104,17 @@ ACTION_SCALE_RAD = math.pi / 10  # largest angle increment per policy step
 
 # --- the 11 HEI components of the state (paper Table 1, Fig. 3) -------------
 HEI_COMPONENTS = (
-    "T_pitch", "F_S", "F_V",
-    "F_nRT", "F_tRT", "F_nRS", "F_tRS",
-    "F_nLT", "F_tLT", "F_nLS", "F_tLS",
+    "T_pitch",
+    "F_S",
+    "F_V",
+    "F_nRT",
+    "F_tRT",
+    "F_nRS",
+    "F_tRS",
+    "F_nLT",
+    "F_tLT",
+    "F_nLS",
+    "F_tLS",
 )
 HEI_UNITS = ("N m",) + ("N",) * 10
 
@@ -144,9 +152,20 @@ PAPER_TABLE4 = {
 
 # --- observation (paper section II.A): 14 exo signals + 11 HEI --------------
 EXO_SIGNALS = (
-    "exo_pitch", "exo_pitch_rate",
-    "hip_r", "hip_r_rate", "knee_r", "knee_r_rate", "ankle_r", "ankle_r_rate",
-    "hip_l", "hip_l_rate", "knee_l", "knee_l_rate", "ankle_l", "ankle_l_rate",
+    "exo_pitch",
+    "exo_pitch_rate",
+    "hip_r",
+    "hip_r_rate",
+    "knee_r",
+    "knee_r_rate",
+    "ankle_r",
+    "ankle_r_rate",
+    "hip_l",
+    "hip_l_rate",
+    "knee_l",
+    "knee_l_rate",
+    "ankle_l",
+    "ankle_l_rate",
 )
 EXO_SIGNAL_UNITS = ("rad", "rad/s") * 7
 OBSERVATION_NAMES = EXO_SIGNALS + HEI_COMPONENTS
@@ -192,5 +211,4 @@ def observation_layout(history: int = 1, previous_action: bool = False):
 SIDES = ("r", "l")
 # HEI spring-damper attachments, one site on each of the human and the exo:
 # "human_<name>" and "exo_<name>".
-HEI_SITES = ("back", "thigh_r", "shank_r", "thigh_l", "shank_l",
-             "heel_r", "toe_r", "heel_l", "toe_l")
+HEI_SITES = ("back", "thigh_r", "shank_r", "thigh_l", "shank_l", "heel_r", "toe_r", "heel_l", "toe_l")

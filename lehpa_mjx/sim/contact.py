@@ -26,8 +26,17 @@ class GroundForces(NamedTuple):
     friction_damping: jax.Array  # -d(friction)/d(vx), N s/m
 
 
-def ground_forces(pos, vel, anchor_x, *, rows, friction_stiffness_n_per_m, friction_damping_ns_per_m,
-                  friction_static, friction_dynamic) -> GroundForces:
+def ground_forces(
+    pos,
+    vel,
+    anchor_x,
+    *,
+    rows,
+    friction_stiffness_n_per_m,
+    friction_damping_ns_per_m,
+    friction_static,
+    friction_dynamic,
+) -> GroundForces:
     """The penalty law at points pos, vel (n, 2: world x, z; m, m/s) with stick anchors
     anchor_x (n,); `rows` coincident points stand behind each site (ExoDesign)."""
     penetration = jnp.maximum(-pos[:, 1], 0.0)

@@ -132,7 +132,7 @@ def read_mot(path) -> tuple[tuple[str, ...], np.ndarray]:
     except StopIteration:
         raise ValueError(f"{path}: no 'endheader' line") from None
     names = tuple(lines[end + 1].split())
-    rows = [line.split() for line in lines[end + 2:] if line.strip()]
+    rows = [line.split() for line in lines[end + 2 :] if line.strip()]
     table = np.array(rows, dtype=np.float64)
     if table.ndim != 2 or table.shape[1] != len(names):
         raise ValueError(f"{path}: {len(names)} column names but a table of shape {table.shape}")
@@ -223,13 +223,14 @@ def fit_series(phase, angles_rad, n_harmonics: int) -> GaitSeries:
     h = n_harmonics
     return GaitSeries(
         mean=jnp.asarray(coeffs[0], jnp.float32),
-        cos=jnp.asarray(coeffs[1:h + 1], jnp.float32),
-        sin=jnp.asarray(coeffs[h + 1:], jnp.float32),
+        cos=jnp.asarray(coeffs[1 : h + 1], jnp.float32),
+        sin=jnp.asarray(coeffs[h + 1 :], jnp.float32),
     )
 
 
-def load_reference_gait(n_harmonics: int = DEFAULT_HARMONICS, ik_path=None, grf_path=None,
-                        corrected: bool = True) -> GaitSeries:
+def load_reference_gait(
+    n_harmonics: int = DEFAULT_HARMONICS, ik_path=None, grf_path=None, corrected: bool = True
+) -> GaitSeries:
     """The reference gait series fitted to the first right stride of the data files,
     plus, for subject01's own files and `corrected`, the reconciled correction of the
     leg angles (CORRECTION_PATH; its harmonics up to `n_harmonics`)."""
@@ -255,8 +256,11 @@ def add_correction(series: GaitSeries, correction: dict) -> GaitSeries:
     except (KeyError, ValueError, TypeError) as e:
         raise ValueError(f"malformed gait correction ({e!r}); regenerate it with `python -m lehpa_mjx.sim.reconcile`")
     dtype = series.mean.dtype
-    return GaitSeries(mean=series.mean + jnp.asarray(mean, dtype), cos=series.cos + jnp.asarray(cos, dtype),
-                      sin=series.sin + jnp.asarray(sin, dtype))
+    return GaitSeries(
+        mean=series.mean + jnp.asarray(mean, dtype),
+        cos=series.cos + jnp.asarray(cos, dtype),
+        sin=series.sin + jnp.asarray(sin, dtype),
+    )
 
 
 def fit_rms_error_rad(series: GaitSeries, stride: StrideData, raw: bool = False) -> np.ndarray:
@@ -331,8 +335,9 @@ def modulated_angles_rates_accels(series: GaitSeries, time_s, period_s, phase0, 
     """`angles_rates_accels` at a varying pace (`PhaseModulation`), scalar time: (7,) each;
     qd = f'(phase) phase', qdd = f''(phase) phase'^2 + f'(phase) phase''."""
     dtype = series.mean.dtype
-    phase, rate, accel = modulated_phase(jnp.asarray(time_s, dtype), jnp.asarray(period_s, dtype),
-                                         jnp.asarray(phase0, dtype), modulation)
+    phase, rate, accel = modulated_phase(
+        jnp.asarray(time_s, dtype), jnp.asarray(period_s, dtype), jnp.asarray(phase0, dtype), modulation
+    )
     q, dq_dphase, d2q_dphase2 = _over_phase(series, phase)
     return q, dq_dphase * rate, d2q_dphase2 * rate**2 + dq_dphase * accel
 
@@ -362,8 +367,12 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
         (axes[0, 0], "Trunk", "Trunk pitch [deg]\n(+ forward lean)", (("trunk_pitch", "k"),)),
         (axes[0, 1], "Hip", "Hip [deg]\n(+ flexion, - extension)", (("hip_r", right), ("hip_l", left))),
         (axes[1, 0], "Knee", "Knee [deg]\n(+ flexion)", (("knee_r", right), ("knee_l", left))),
-        (axes[1, 1], "Ankle", "Ankle [deg]\n(+ dorsiflexion, - plantarflexion)",
-         (("ankle_r", right), ("ankle_l", left))),
+        (
+            axes[1, 1],
+            "Ankle",
+            "Ankle [deg]\n(+ dorsiflexion, - plantarflexion)",
+            (("ankle_r", right), ("ankle_l", left)),
+        ),
     )
     event_labels = {"left_toe_off": "LTO", "left_heel_strike": "LHS", "right_toe_off": "RTO"}
     for ax, title, ylabel, curves in panels:
@@ -375,16 +384,20 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
             ax.plot(fine_pct, reference_deg[:, j(joint)], color=color, lw=1.2, ls="--")
             ax.plot(pct, data_deg[:, j(joint)], "o", color=color, ms=2.8, alpha=0.55, mec="none")
         errors = ", ".join(f"{joint.split('_')[-1].upper()} {rms_deg[j(joint)]:.2f}" for joint, _ in curves)
-        ax.set_title(f"{title}  (fit RMS error {errors} deg)" if len(curves) > 1
-                     else f"{title}  (fit RMS error {rms_deg[j(curves[0][0])]:.2f} deg)", fontsize=10, pad=14)
+        ax.set_title(
+            f"{title}  (fit RMS error {errors} deg)"
+            if len(curves) > 1
+            else f"{title}  (fit RMS error {rms_deg[j(curves[0][0])]:.2f} deg)",
+            fontsize=10,
+            pad=14,
+        )
         ax.axhline(0.0, color="0.3", lw=0.6)
         ax.set_ylabel(ylabel)
         ax.set_xlim(0.0, 100.0)
         ax.grid(alpha=0.3)
         top = ax.get_ylim()[1]
         for name, label in event_labels.items():
-            ax.text(100.0 * stride.events[name], top, label,
-                    ha="center", va="bottom", fontsize=7.5, color="0.35")
+            ax.text(100.0 * stride.events[name], top, label, ha="center", va="bottom", fontsize=7.5, color="0.35")
     for ax in axes[1]:
         ax.set_xlabel("% of gait cycle (0 = right heel strike)")
     handles = [
@@ -393,8 +406,9 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
         lines.Line2D([], [], color="0.3", lw=1.2, ls="--", label="reconciled reference (lehpa_mjx.sim.reconcile)"),
         lines.Line2D([], [], color="k", lw=1.8, label="trunk"),
         lines.Line2D([], [], color="0.4", lw=1.8, label=f"Fourier series, {series.n_harmonics} harmonics"),
-        lines.Line2D([], [], color="0.4", ls="none", marker="o", ms=4, alpha=0.6,
-                     label="data (resampled, end mismatch removed)"),
+        lines.Line2D(
+            [], [], color="0.4", ls="none", marker="o", ms=4, alpha=0.6, label="data (resampled, end mismatch removed)"
+        ),
         patches.Patch(color="0.93", label="right swing"),
     ]
     fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=8.5, frameon=False)
@@ -418,8 +432,9 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "gait",
-                        help="output folder (default runs/gait)")
+    parser.add_argument(
+        "--out", type=pathlib.Path, default=constants.RUNS_DIR / "gait", help="output folder (default runs/gait)"
+    )
     parser.add_argument("--harmonics", type=int, default=DEFAULT_HARMONICS)
     cli.add_verbose(parser)
     args = parser.parse_args(argv)

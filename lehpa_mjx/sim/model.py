@@ -235,8 +235,10 @@ def sole_profile(wearer: Wearer, exo: "ExoDesign", x) -> np.ndarray:
     c, h = FOOT_CALIBRATION, wearer.stature_m
     heel, toe = -c.heel_behind_ankle * h, c.toe_ahead_of_ankle * h
     heel_start, toe_start = c.heel_rocker_start * h, c.toe_rocker_start * h
-    rise = (c.heel_rocker_rise * h * np.clip((heel_start - x) / (heel_start - heel), 0, None) ** 2
-            + c.toe_rocker_rise * h * np.clip((x - toe_start) / (toe - toe_start), 0, None) ** 2)
+    rise = (
+        c.heel_rocker_rise * h * np.clip((heel_start - x) / (heel_start - heel), 0, None) ** 2
+        + c.toe_rocker_rise * h * np.clip((x - toe_start) / (toe - toe_start), 0, None) ** 2
+    )
     return -wearer.length("ankle_height") - exo.sole_thickness_m + rise
 
 
@@ -294,10 +296,10 @@ def _add_human(parent, wearer: Wearer, exo: ExoDesign):
     _add_root(trunk, "human")
     _set_inertial(trunk, *seg["trunk"])
     trunk_len = wearer.length("shoulder_height") - wearer.length("hip_height")
-    _add_visual(trunk, skin, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.09, 0, 0],
-                fromto=[0, 0, 0.05, 0, 0, trunk_len])
-    _add_visual(trunk, skin, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0],
-                pos=_xz(0, trunk_len + 0.13))
+    _add_visual(
+        trunk, skin, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.09, 0, 0], fromto=[0, 0, 0.05, 0, 0, trunk_len]
+    )
+    _add_visual(trunk, skin, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0], pos=_xz(0, trunk_len + 0.13))
     trunk.add_site(name="human_back", pos=_xz(*exo.back_cuff_m), size=[0.015, 0, 0])
     for side, sign in (("r", -1.0), ("l", 1.0)):
         y = sign * HUMAN_HIP_HALF_WIDTH_FRACTION * wearer.stature_m
@@ -314,8 +316,13 @@ def _add_human(parent, wearer: Wearer, exo: ExoDesign):
         ft = sh.add_body(name=f"human_foot_{side}", pos=_xz(0, -shank))
         _hinge(ft, "human", "ankle", side)
         _set_inertial(ft, *seg["foot"])
-        _add_visual(ft, skin, type=mujoco.mjtGeom.mjGEOM_BOX,
-                    size=[foot_len / 2, 0.04, ankle_h / 2], pos=_xz(heel_x + foot_len / 2, -ankle_h / 2))
+        _add_visual(
+            ft,
+            skin,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[foot_len / 2, 0.04, ankle_h / 2],
+            pos=_xz(heel_x + foot_len / 2, -ankle_h / 2),
+        )
         ft.add_site(name=f"human_heel_{side}", pos=_xz(heel_x, -ankle_h), size=[0.012, 0, 0])
         ft.add_site(name=f"human_toe_{side}", pos=_xz(heel_x + BALL_FRACTION * foot_len, -ankle_h), size=[0.012, 0, 0])
     return trunk
@@ -330,44 +337,68 @@ def _add_exo(parent, wearer: Wearer, exo: ExoDesign):
     metal = [0.3, 0.35, 0.45, 1.0]
     trunk = parent.add_body(name="exo_trunk", pos=_xz(0, standing_hip_height(wearer, exo)))
     _add_root(trunk, "exo")
-    _set_inertial(trunk, exo.trunk_mass_kg, exo.trunk_com_m,
-                  exo.trunk_mass_kg * exo.trunk_radius_of_gyration_m ** 2)
-    _add_visual(trunk, metal, type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.08, 0.16, 0.2],
-                pos=_xz(exo.trunk_com_m[0] - 0.1, exo.trunk_com_m[1]))
+    _set_inertial(trunk, exo.trunk_mass_kg, exo.trunk_com_m, exo.trunk_mass_kg * exo.trunk_radius_of_gyration_m**2)
+    _add_visual(
+        trunk,
+        metal,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.08, 0.16, 0.2],
+        pos=_xz(exo.trunk_com_m[0] - 0.1, exo.trunk_com_m[1]),
+    )
     trunk.add_site(name="exo_back", pos=_xz(*exo.back_cuff_m), size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
     hip_y = HUMAN_HIP_HALF_WIDTH_FRACTION * wearer.stature_m + exo.lateral_offset_m
-    _add_visual(trunk, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0],
-                fromto=[0, -hip_y, 0, 0, hip_y, 0])
+    _add_visual(trunk, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0], fromto=[0, -hip_y, 0, 0, hip_y, 0])
     for side, sign in (("r", -1.0), ("l", 1.0)):
+
         def link(parent, segment, joint, pos, length, mass, cuff_fraction):
             """A thigh or shank: hinge at its top, a rod's inertia, the cuff site."""
             body = parent.add_body(name=f"exo_{segment}_{side}", pos=pos)
             _hinge(body, "exo", joint, side)
-            _set_inertial(body, mass, (0, -exo.link_com_fraction * length),
-                          mass * (exo.link_radius_of_gyration_fraction * length) ** 2)
-            _add_visual(body, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0],
-                        fromto=[0, 0, 0, 0, 0, -length])
-            body.add_site(name=f"exo_{segment}_{side}",
-                          pos=_xz(0, -cuff_fraction * length, -sign * exo.lateral_offset_m),
-                          size=[0.02, 0, 0], rgba=[1, 0.2, 0.2, 1])
+            _set_inertial(
+                body,
+                mass,
+                (0, -exo.link_com_fraction * length),
+                mass * (exo.link_radius_of_gyration_fraction * length) ** 2,
+            )
+            _add_visual(
+                body, metal, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0], fromto=[0, 0, 0, 0, 0, -length]
+            )
+            body.add_site(
+                name=f"exo_{segment}_{side}",
+                pos=_xz(0, -cuff_fraction * length, -sign * exo.lateral_offset_m),
+                size=[0.02, 0, 0],
+                rgba=[1, 0.2, 0.2, 1],
+            )
             return body
 
         th = link(trunk, "thigh", "hip", [0, sign * hip_y, 0], thigh, exo.thigh_mass_kg, exo.thigh_cuff_fraction)
         sh = link(th, "shank", "knee", _xz(0, -thigh), shank, exo.shank_mass_kg, exo.shank_cuff_fraction)
         ft = sh.add_body(name=f"exo_foot_{side}", pos=_xz(0, -shank))
         _hinge(ft, "exo", "ankle", side)
-        foot_inertia = exo.foot_mass_kg * foot_len ** 2 / 12
-        _set_inertial(ft, exo.foot_mass_kg, (heel_x + 0.5 * foot_len, sole_z + 0.5 * exo.sole_thickness_m),
-                      foot_inertia)
+        foot_inertia = exo.foot_mass_kg * foot_len**2 / 12
+        _set_inertial(
+            ft, exo.foot_mass_kg, (heel_x + 0.5 * foot_len, sole_z + 0.5 * exo.sole_thickness_m), foot_inertia
+        )
         # The plate sits under the wearer's foot, centred on the exo leg's plane.
-        _add_visual(ft, metal, type=mujoco.mjtGeom.mjGEOM_BOX,
-                    size=[foot_len / 2, foot_w / 2 + exo.lateral_offset_m / 2, exo.sole_thickness_m / 2],
-                    pos=_xz(heel_x + foot_len / 2, sole_z + exo.sole_thickness_m / 2, -sign * exo.lateral_offset_m / 2))
-        ft.add_site(name=f"exo_heel_{side}", pos=_xz(heel_x, -ankle_h, -sign * exo.lateral_offset_m),
-                    size=[0.012, 0, 0], rgba=[1, 0.2, 0.2, 1])
-        ft.add_site(name=f"exo_toe_{side}", pos=_xz(heel_x + BALL_FRACTION * foot_len, -ankle_h,
-                                                     -sign * exo.lateral_offset_m),
-                    size=[0.012, 0, 0], rgba=[1, 0.2, 0.2, 1])
+        _add_visual(
+            ft,
+            metal,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[foot_len / 2, foot_w / 2 + exo.lateral_offset_m / 2, exo.sole_thickness_m / 2],
+            pos=_xz(heel_x + foot_len / 2, sole_z + exo.sole_thickness_m / 2, -sign * exo.lateral_offset_m / 2),
+        )
+        ft.add_site(
+            name=f"exo_heel_{side}",
+            pos=_xz(heel_x, -ankle_h, -sign * exo.lateral_offset_m),
+            size=[0.012, 0, 0],
+            rgba=[1, 0.2, 0.2, 1],
+        )
+        ft.add_site(
+            name=f"exo_toe_{side}",
+            pos=_xz(heel_x + BALL_FRACTION * foot_len, -ankle_h, -sign * exo.lateral_offset_m),
+            size=[0.012, 0, 0],
+            rgba=[1, 0.2, 0.2, 1],
+        )
         for k, (x, z) in enumerate(sole_points(wearer, exo)):
             name = f"exo_contact_{side}_{k}"
             pos = _xz(x, z, -sign * exo.lateral_offset_m)
@@ -376,11 +407,19 @@ def _add_exo(parent, wearer: Wearer, exo: ExoDesign):
             # penalty path disables the constraint solver). MuJoCo's soft contact
             # is acceleration-level: solref is (time constant, damping ratio), not
             # the penalty law's N/m per point (see physics.PhysicsConfig).
-            ft.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[NATIVE_CONTACT_RADIUS_M, 0, 0],
-                        pos=[pos[0], pos[1], pos[2] + NATIVE_CONTACT_RADIUS_M],
-                        contype=1, conaffinity=0, condim=3, mass=0, group=3,
-                        friction=[constants.FRICTION_STATIC, 0.005, 0.0001],
-                        solref=list(NATIVE_CONTACT_SOLREF))
+            ft.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                size=[NATIVE_CONTACT_RADIUS_M, 0, 0],
+                pos=[pos[0], pos[1], pos[2] + NATIVE_CONTACT_RADIUS_M],
+                contype=1,
+                conaffinity=0,
+                condim=3,
+                mass=0,
+                group=3,
+                friction=[constants.FRICTION_STATIC, 0.005, 0.0001],
+                solref=list(NATIVE_CONTACT_SOLREF),
+            )
     return trunk
 
 
@@ -388,8 +427,14 @@ def _add_actuators(spec, exo: ExoDesign):
     """Motors on the exo hips and knees, in constants.ACTION_JOINTS order."""
     for name in constants.ACTION_JOINTS:
         limit = exo.hip_torque_limit_nm if name.startswith("hip") else exo.knee_torque_limit_nm
-        spec.add_actuator(name=f"exo_{name}", target=f"exo_{name}", trntype=mujoco.mjtTrn.mjTRN_JOINT,
-                          gear=[1, 0, 0, 0, 0, 0], ctrllimited=True, ctrlrange=[-limit, limit])
+        spec.add_actuator(
+            name=f"exo_{name}",
+            target=f"exo_{name}",
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            gear=[1, 0, 0, 0, 0, 0],
+            ctrllimited=True,
+            ctrlrange=[-limit, limit],
+        )
 
 
 def _new_spec(name: str):
@@ -403,8 +448,14 @@ def _new_spec(name: str):
 
 
 def _add_floor(spec):
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
-                            contype=0, conaffinity=1, rgba=[0.8, 0.8, 0.8, 1])
+    spec.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        contype=0,
+        conaffinity=1,
+        rgba=[0.8, 0.8, 0.8, 1],
+    )
     spec.worldbody.add_light(name="sun", pos=[0, -1, 3], dir=[0, 0.3, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
 
 
@@ -430,8 +481,9 @@ def scene_spec(wearer: Wearer = Wearer(), exo: ExoDesign = ExoDesign()) -> mujoc
     _add_human(spec.worldbody, wearer, exo)
     _add_exo(spec.worldbody, wearer, exo)
     _add_actuators(spec, exo)
-    spec.worldbody.add_camera(name="side", pos=[0, -3.2, 1.0], xyaxes=[1, 0, 0, 0, 0, 1],
-                              mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM)
+    spec.worldbody.add_camera(
+        name="side", pos=[0, -3.2, 1.0], xyaxes=[1, 0, 0, 0, 0, 1], mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
+    )
     return spec
 
 
@@ -443,8 +495,10 @@ def write_models(out_dir: pathlib.Path, wearer: Wearer = Wearer(), exo: ExoDesig
         spec = make(wearer, exo)
         spec.compile()
         path = out_dir / f"{name}.xml"
-        header = (f"<!-- Generated by `python -m lehpa_mjx.sim.model` for stature {wearer.stature_m} m, "
-                  f"body mass {wearer.body_mass_kg} kg. Do not edit by hand. -->\n")
+        header = (
+            f"<!-- Generated by `python -m lehpa_mjx.sim.model` for stature {wearer.stature_m} m, "
+            f"body mass {wearer.body_mass_kg} kg. Do not edit by hand. -->\n"
+        )
         path.write_text(header + spec.to_xml())
         paths[name] = path
     return paths
@@ -454,8 +508,12 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--stature", type=float, default=constants.DEFAULT_STATURE_M, help="m")
     parser.add_argument("--mass", type=float, default=constants.DEFAULT_BODY_MASS_KG, help="kg")
-    parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "models",
-                        help="default runs/models; --out models replaces the committed MJCF")
+    parser.add_argument(
+        "--out",
+        type=pathlib.Path,
+        default=constants.RUNS_DIR / "models",
+        help="default runs/models; --out models replaces the committed MJCF",
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     for name, path in write_models(args.out, Wearer(args.stature, args.mass)).items():

@@ -37,8 +37,9 @@ def period_s(model: physics.CoupledModel, speed_kmh: float) -> float:
     return constants.period_from_speed_kmh(speed_kmh, model.wearer.stride_length_m)
 
 
-def passive_rollout(model: physics.CoupledModel, speeds_kmh, n_substeps: int, record_every: int = 1,
-                    progress: bool = False):
+def passive_rollout(
+    model: physics.CoupledModel, speeds_kmh, n_substeps: int, record_every: int = 1, progress: bool = False
+):
     """Passive rollouts from phase 0 at each speed, batched; infos every `record_every`
     substeps (host arrays, leading axes speed, sample). `progress`: a bar on stderr."""
     periods = jnp.asarray([period_s(model, v) for v in speeds_kmh], jnp.float32)
@@ -50,15 +51,24 @@ def passive_rollout(model: physics.CoupledModel, speeds_kmh, n_substeps: int, re
 
     per_call = max(CHUNK_SUBSTEPS // record_every, 1)  # samples per call of the compiled chunk
     advance = jax.vmap(lambda s: jax.lax.scan(sample, s, None, length=per_call))
-    return progress_lib.run_chunked(advance, states, n_substeps // record_every, per_call,
-                                    what=f"passive mode ({len(speeds_kmh)} speeds)", unit="sample",
-                                    label="passive", axis=1, enabled=progress)
+    return progress_lib.run_chunked(
+        advance,
+        states,
+        n_substeps // record_every,
+        per_call,
+        what=f"passive mode ({len(speeds_kmh)} speeds)",
+        unit="sample",
+        label="passive",
+        axis=1,
+        enabled=progress,
+    )
 
 
 def termination_flags(infos, exo_pitch):
     """Early-termination conditions of SPEC §5 at each recorded sample: (n_envs, T) bool."""
     return (np.abs(exo_pitch) > constants.MAX_ABS_EXO_PITCH_RAD) | (
-        np.abs(infos.back_vertical_gap_m) > constants.MAX_BACK_VERTICAL_GAP_M)
+        np.abs(infos.back_vertical_gap_m) > constants.MAX_BACK_VERTICAL_GAP_M
+    )
 
 
 def stance_slides_m(contact_x, contact_normal, points_per_foot: int, stance_load_n: float):
@@ -93,29 +103,40 @@ def summarise(model, speeds_kmh, infos, exo_pitch, samples_per_cycle, cycles):
     """Per-speed max/RMS over the cycles after the first, termination, slides."""
     terminated = termination_flags(infos, exo_pitch)
     points_per_foot = model.n_contact // 2
-    out = {"speeds_kmh": list(speeds_kmh), "cycles": cycles, "components": list(constants.HEI_COMPONENTS),
-           "per_speed": []}
+    out = {
+        "speeds_kmh": list(speeds_kmh),
+        "cycles": cycles,
+        "components": list(constants.HEI_COMPONENTS),
+        "per_speed": [],
+    }
     for i, v in enumerate(speeds_kmh):
         n = samples_per_cycle[i]
-        measured = infos.hei[i, n: n * cycles]
-        slides = stance_slides_m(infos.contact_x[i, : n * cycles], infos.contact_normal_n[i, : n * cycles],
-                                 points_per_foot, STANCE_LOAD_FRACTION * model.weight_n)
+        measured = infos.hei[i, n : n * cycles]
+        slides = stance_slides_m(
+            infos.contact_x[i, : n * cycles],
+            infos.contact_normal_n[i, : n * cycles],
+            points_per_foot,
+            STANCE_LOAD_FRACTION * model.weight_n,
+        )
         # The first stance of each foot starts from the reset; skip it.
         steady = [s for foot in slides for s in foot[1:]]
-        out["per_speed"].append({
-            "speed_kmh": v,
-            "period_s": period_s(model, v),
-            "terminated": bool(terminated[i, : n * cycles].any()),
-            "max": dict(zip(constants.HEI_COMPONENTS, np.abs(measured).max(axis=0).tolist())),
-            "rms": dict(zip(constants.HEI_COMPONENTS, np.sqrt(np.mean(measured ** 2, axis=0)).tolist())),
-            "max_abs_exo_pitch_rad": float(np.abs(exo_pitch[i, : n * cycles]).max()),
-            "max_abs_back_vertical_gap_m": float(np.abs(infos.back_vertical_gap_m[i, : n * cycles]).max()),
-            "max_stance_slide_m": float(max(steady)) if steady else float("nan"),
-            "stances_counted": len(steady),
-        })
+        out["per_speed"].append(
+            {
+                "speed_kmh": v,
+                "period_s": period_s(model, v),
+                "terminated": bool(terminated[i, : n * cycles].any()),
+                "max": dict(zip(constants.HEI_COMPONENTS, np.abs(measured).max(axis=0).tolist())),
+                "rms": dict(zip(constants.HEI_COMPONENTS, np.sqrt(np.mean(measured**2, axis=0)).tolist())),
+                "max_abs_exo_pitch_rad": float(np.abs(exo_pitch[i, : n * cycles]).max()),
+                "max_abs_back_vertical_gap_m": float(np.abs(infos.back_vertical_gap_m[i, : n * cycles]).max()),
+                "max_stance_slide_m": float(max(steady)) if steady else float("nan"),
+                "stances_counted": len(steady),
+            }
+        )
     overall_max = {c: max(s["max"][c] for s in out["per_speed"]) for c in constants.HEI_COMPONENTS}
-    out["delta_measured"] = {c: constants.DELTA_FRACTION_OF_PASSIVE_MAX * overall_max[c]
-                             for c in constants.HEI_COMPONENTS}
+    out["delta_measured"] = {
+        c: constants.DELTA_FRACTION_OF_PASSIVE_MAX * overall_max[c] for c in constants.HEI_COMPONENTS
+    }
     out["delta_paper"] = dict(zip(constants.HEI_COMPONENTS, constants.PAPER_DELTA))
     return out
 
@@ -131,7 +152,7 @@ def plot_last_cycle(path, speeds_kmh, infos, samples_per_cycle, cycles):
         ax = axes.flat[k]
         for i, v in enumerate(speeds_kmh):
             n = samples_per_cycle[i]
-            y = infos.hei[i, n * (cycles - 1): n * cycles, k]
+            y = infos.hei[i, n * (cycles - 1) : n * cycles, k]
             ax.plot(np.linspace(0, 100, len(y), endpoint=False), y, label=f"{v} km/h")
         ax.set_title(f"{name} [{constants.HEI_UNITS[k]}]")
         ax.set_xlabel("% gait cycle (0 = right heel strike)")
@@ -144,8 +165,14 @@ def plot_last_cycle(path, speeds_kmh, infos, samples_per_cycle, cycles):
     plt.close(fig)
 
 
-def run(out_dir, speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = 10, record_every: int = 1,
-        model: Optional[physics.CoupledModel] = None, progress: bool = False):
+def run(
+    out_dir,
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    cycles: int = 10,
+    record_every: int = 1,
+    model: Optional[physics.CoupledModel] = None,
+    progress: bool = False,
+):
     model = model or physics.CoupledModel()
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -154,14 +181,15 @@ def run(out_dir, speeds_kmh=constants.EVAL_SPEEDS_KMH, cycles: int = 10, record_
     start = time.time()
     final, infos = passive_rollout(model, speeds_kmh, n_substeps, record_every, progress=progress)
     elapsed = time.time() - start
-    samples_per_cycle = [int(round(period_s(model, v) / model.dt / record_every))
-                         for v in speeds_kmh]
+    samples_per_cycle = [int(round(period_s(model, v) / model.dt / record_every)) for v in speeds_kmh]
     summary = summarise(model, speeds_kmh, infos, infos.exo_pitch_rad, samples_per_cycle, cycles)
     summary["wall_clock_s"] = elapsed
     summary["device"] = jax.devices()[0].device_kind
     (out_dir / "passive.json").write_text(json.dumps(summary, indent=2))
-    delta = {"delta_measured": summary["delta_measured"],
-             "source": "python -m lehpa_mjx.sim.passive: 0.9 x the passive maximum over the sweep's speeds"}
+    delta = {
+        "delta_measured": summary["delta_measured"],
+        "source": "python -m lehpa_mjx.sim.passive: 0.9 x the passive maximum over the sweep's speeds",
+    }
     (out_dir / constants.DELTA_MEASURED_JSON.name).write_text(json.dumps(delta, indent=2) + "\n")
     plot_last_cycle(out_dir / "passive_forces.png", speeds_kmh, infos, samples_per_cycle, cycles)
     return summary
@@ -177,11 +205,15 @@ def main(argv=None):
     summary = run(args.out, args.speeds, args.cycles, progress=True)
     print(f"{'speed':>6} {'term':>5} {'slide_cm':>8} " + " ".join(f"{c:>8}" for c in constants.HEI_COMPONENTS))
     for s in summary["per_speed"]:
-        print(f"{s['speed_kmh']:6.1f} {str(s['terminated']):>5} {100 * s['max_stance_slide_m']:8.2f} "
-              + " ".join(f"{s['max'][c]:8.1f}" for c in constants.HEI_COMPONENTS))
+        print(
+            f"{s['speed_kmh']:6.1f} {str(s['terminated']):>5} {100 * s['max_stance_slide_m']:8.2f} "
+            + " ".join(f"{s['max'][c]:8.1f}" for c in constants.HEI_COMPONENTS)
+        )
     print("delta (0.9 x max): " + " ".join(f"{c}={v:.1f}" for c, v in summary["delta_measured"].items()))
-    print(f"wrote {args.out}/passive.json, {constants.DELTA_MEASURED_JSON.name} and passive_forces.png "
-          f"({summary['wall_clock_s']:.1f} s)")
+    print(
+        f"wrote {args.out}/passive.json, {constants.DELTA_MEASURED_JSON.name} and passive_forces.png "
+        f"({summary['wall_clock_s']:.1f} s)"
+    )
 
 
 if __name__ == "__main__":

@@ -45,10 +45,23 @@ from lehpa_mjx.sim.contact import GroundForces  # also physics.GroundForces, as 
 
 CONTACT_MODES = ("penalty", "mujoco")
 # CoupledModel attributes that `CoupledModel.varied` may replace per episode.
-VARIED_FIELDS = frozenset({
-    "mjx_exo", "human", "hei_stiffness", "hei_damping", "back_torsion_stiffness", "back_torsion_damping",
-    "friction_static", "friction_dynamic", "actuator_strength", "joint_damping_extra", "gait",
-    "phase_modulation", "root_offset"})
+VARIED_FIELDS = frozenset(
+    {
+        "mjx_exo",
+        "human",
+        "hei_stiffness",
+        "hei_damping",
+        "back_torsion_stiffness",
+        "back_torsion_damping",
+        "friction_static",
+        "friction_dynamic",
+        "actuator_strength",
+        "joint_damping_extra",
+        "gait",
+        "phase_modulation",
+        "root_offset",
+    }
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,9 +201,12 @@ class HumanKinematics:
 class CoupledModel:
     """The coupled system, built once from a wearer and an exo design; static under jit."""
 
-    def __init__(self, wearer: model_lib.Wearer = model_lib.Wearer(),
-                 exo: model_lib.ExoDesign = model_lib.ExoDesign(),
-                 config: PhysicsConfig = PhysicsConfig()):
+    def __init__(
+        self,
+        wearer: model_lib.Wearer = model_lib.Wearer(),
+        exo: model_lib.ExoDesign = model_lib.ExoDesign(),
+        config: PhysicsConfig = PhysicsConfig(),
+    ):
         self.wearer, self.exo_design, self.config = wearer, exo, config
         self.mj_human = model_lib.human_spec(wearer, exo).compile()
         self.mj_exo = model_lib.exo_spec(wearer, exo).compile()
@@ -201,8 +217,9 @@ class CoupledModel:
         self.mjx_exo = mjx.put_model(self.mj_exo, impl="jax")
         self.mjx_data0 = mjx.make_data(self.mj_exo, impl="jax")
         self.human = HumanKinematics(self.mj_human)
-        self.weight_n = constants.GRAVITY_M_PER_S2 * (self.human.mass_kg
-                                                      + float(self.mj_exo.body_subtreemass[0]))  # the pair's
+        self.weight_n = constants.GRAVITY_M_PER_S2 * (
+            self.human.mass_kg + float(self.mj_exo.body_subtreemass[0])
+        )  # the pair's
         self.gait = gait.load_reference_gait(config.gait_harmonics)
         self.dt = float(self.mj_exo.opt.timestep)
         self.gravity = jnp.asarray(self.mj_exo.opt.gravity[[0, 2]])
@@ -214,20 +231,27 @@ class CoupledModel:
         self.hei_site_ids = np.array([site(f"exo_{s}") for s in constants.HEI_SITES])
         n_contact = 2 * exo.contact_points_per_foot
         self.contact_site_ids = np.array(
-            [site(f"exo_contact_{side}_{k}") for side in constants.SIDES for k in range(n_contact // 2)])
+            [site(f"exo_contact_{side}_{k}") for side in constants.SIDES for k in range(n_contact // 2)]
+        )
         self.n_contact = n_contact
-        self.knee_dofs = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"exo_knee_{side}")]
-                                   for side in constants.SIDES])
+        self.knee_dofs = np.array(
+            [
+                m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"exo_knee_{side}")]
+                for side in constants.SIDES
+            ]
+        )
         self.point_site_ids = np.concatenate([self.hei_site_ids, self.contact_site_ids])
         # Bodies whose axes give the HEI components: trunk, thigh_r, shank_r, thigh_l, shank_l.
-        self.frame_body_ids = np.array([body(n) for n in (
-            "exo_trunk", "exo_thigh_r", "exo_shank_r", "exo_thigh_l", "exo_shank_l")])
+        self.frame_body_ids = np.array(
+            [body(n) for n in ("exo_trunk", "exo_thigh_r", "exo_shank_r", "exo_thigh_l", "exo_shank_l")]
+        )
         # dof_mask[p, v]: dof v moves point p (its body or an ancestor), for the Jacobians.
         ancestors: Callable[[int], set[int]]
         ancestors = lambda b: {b} | (ancestors(m.body_parentid[b]) if b > 0 else set())
         point_bodies = m.site_bodyid[self.point_site_ids]
         self.point_dof_mask = np.array(
-            [[m.dof_bodyid[v] in ancestors(b) for v in range(m.nv)] for b in point_bodies], dtype=np.float32)
+            [[m.dof_bodyid[v] in ancestors(b) for v in range(m.nv)] for b in point_bodies], dtype=np.float32
+        )
         self.actuator_dof = np.array([m.jnt_dofadr[m.actuator_trnid[a, 0]] for a in range(m.nu)])
         self.actuator_limit = np.asarray(m.actuator_ctrlrange[:, 1])
         self.pitch_dof = 2
@@ -261,8 +285,9 @@ class CoupledModel:
         phase_modulation, root_offset. Everything structural stays shared."""
         unknown = set(fields) - VARIED_FIELDS
         if unknown:
-            raise ValueError(f"CoupledModel.varied: {sorted(unknown)} are not per-episode fields "
-                             f"({sorted(VARIED_FIELDS)})")
+            raise ValueError(
+                f"CoupledModel.varied: {sorted(unknown)} are not per-episode fields ({sorted(VARIED_FIELDS)})"
+            )
         out = copy.copy(self)
         for name, value in fields.items():
             setattr(out, name, value)
@@ -308,10 +333,15 @@ class CoupledModel:
     def ground_forces(self, pos, vel, anchor_x) -> GroundForces:
         """contact.ground_forces with this model's sole and friction (SPEC §4)."""
         return contact.ground_forces(
-            pos, vel, anchor_x, rows=self.exo_design.contact_rows,  # coincident points per site
+            pos,
+            vel,
+            anchor_x,
+            rows=self.exo_design.contact_rows,  # coincident points per site
             friction_stiffness_n_per_m=self.config.friction_stiffness_n_per_m,
             friction_damping_ns_per_m=self.config.friction_damping_ns_per_m,
-            friction_static=self.friction_static, friction_dynamic=self.friction_dynamic)
+            friction_static=self.friction_static,
+            friction_dynamic=self.friction_dynamic,
+        )
 
     def foot_totals(self, point_forces):
         """Each exo foot's total of a per-contact-point force (..., n_contact) -> (..., 2):
@@ -328,18 +358,25 @@ class CoupledModel:
         correction (see `Interaction`)."""
         q, qd, qdd = self.human_joint_motion(state.time_s, state.period_s, state.phase0)
         (h_sites, h_pitch), (h_vel, h_pitch_rate) = jax.jvp(
-            self.human.sites, (state.human_root_pos, q), (state.human_root_vel, qd))
+            self.human.sites, (state.human_root_pos, q), (state.human_root_vel, qd)
+        )
         n_hei = self.n_hei
         pos2 = points[:, [0, 2]]
         jac2 = jacp[:, :, [0, 2]]  # (n_points, nv, 2)
         vel2 = jnp.einsum("pvk,v->pk", jac2, state.exo_qvel)
         # Linear HEI spring-dampers: force on the exo; the human gets the opposite.
-        f_hei = hei.strap_force(self.hei_stiffness[:, None], self.hei_damping[:, None],
-                                pos2[:n_hei], h_sites, vel2[:n_hei], h_vel)
+        f_hei = hei.strap_force(
+            self.hei_stiffness[:, None], self.hei_damping[:, None], pos2[:n_hei], h_sites, vel2[:n_hei], h_vel
+        )
         point_damping = jnp.broadcast_to(self.hei_damping[:, None], (n_hei, 2))  # (n_hei, 2) x, z
-        torque_back = hei.back_torsion_torque(self.back_torsion_stiffness, self.back_torsion_damping,
-                                              state.exo_qpos[self.pitch_dof], h_pitch,
-                                              state.exo_qvel[self.pitch_dof], h_pitch_rate)
+        torque_back = hei.back_torsion_torque(
+            self.back_torsion_stiffness,
+            self.back_torsion_damping,
+            state.exo_qpos[self.pitch_dof],
+            h_pitch,
+            state.exo_qvel[self.pitch_dof],
+            h_pitch_rate,
+        )
         joint_force = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(torque_back)
         # Viscous joint friction of the exo (zero unless randomised), implicit like every damper.
         joint_force = joint_force - self.joint_damping_extra * state.exo_qvel
@@ -352,17 +389,26 @@ class CoupledModel:
             ground = self.ground_forces(pos2[n_hei:], vel2[n_hei:], anchor)
             f_points = jnp.concatenate([f_hei, jnp.stack([ground.friction, ground.normal], -1)])
             point_damping = jnp.concatenate(
-                [point_damping, jnp.stack([ground.friction_damping, ground.normal_damping], -1)])
+                [point_damping, jnp.stack([ground.friction_damping, ground.normal_damping], -1)]
+            )
             anchor = ground.anchor_x
         else:
             f_points, jac2 = f_hei, jac2[:n_hei]
         # Generalized damping D = sum_p J_p' C_p J_p (C_p diagonal in world x, z) + joint dampers.
-        damping = (jnp.einsum("pvk,pk,pwk->vw", jac2, point_damping, jac2)
-                   + jnp.diag(joint_damping))
+        damping = jnp.einsum("pvk,pk,pwk->vw", jac2, point_damping, jac2) + jnp.diag(joint_damping)
         qfrc = jnp.einsum("pvk,pk->v", jac2, f_points) + joint_force
-        return Interaction(qfrc=qfrc, damping=damping, point_force=f_points, point_damping=point_damping,
-                           point_jac=jac2, joint_force=joint_force, joint_damping=joint_damping,
-                           anchor_x=anchor, human_sites=h_sites, human_q=(q, qd, qdd))
+        return Interaction(
+            qfrc=qfrc,
+            damping=damping,
+            point_force=f_points,
+            point_damping=point_damping,
+            point_jac=jac2,
+            joint_force=joint_force,
+            joint_damping=joint_damping,
+            anchor_x=anchor,
+            human_sites=h_sites,
+            human_q=(q, qd, qdd),
+        )
 
     def hei_signals(self, d, point_force, joint_force):
         """The 11 HEI components (constants.HEI_COMPONENTS) from the forces on the exo:
@@ -398,15 +444,26 @@ class CoupledModel:
         root_vel = state.human_root_vel + self.dt * accel
         substep = state.substep + 1
         new_state = state.replace(  # type: ignore[attr-defined]  # added by flax.struct.dataclass
-            exo_qpos=exo_qpos, exo_qvel=exo_qvel,
-            human_root_pos=state.human_root_pos + self.dt * root_vel, human_root_vel=root_vel,
-            friction_anchor_x=it.anchor_x, substep=substep, time_s=substep.astype(jnp.float32) * self.dt)
+            exo_qpos=exo_qpos,
+            exo_qvel=exo_qvel,
+            human_root_pos=state.human_root_pos + self.dt * root_vel,
+            human_root_vel=root_vel,
+            friction_anchor_x=it.anchor_x,
+            substep=substep,
+            time_s=substep.astype(jnp.float32) * self.dt,
+        )
         pos2 = points[:, [0, 2]]
         info = SubstepInfo(
-            hei=self.hei_signals(d, point_force, joint_force), foot_hei_n=f_hei[5:],
-            contact_x=pos2[n_hei:, 0], contact_z=pos2[n_hei:, 1], contact_normal_n=normal,
-            contact_friction_n=friction, back_vertical_gap_m=pos2[0, 1] - it.human_sites[0, 1],
-            exo_pitch_rad=state.exo_qpos[self.pitch_dof], force_on_human_n=force_on_human)
+            hei=self.hei_signals(d, point_force, joint_force),
+            foot_hei_n=f_hei[5:],
+            contact_x=pos2[n_hei:, 0],
+            contact_z=pos2[n_hei:, 1],
+            contact_normal_n=normal,
+            contact_friction_n=friction,
+            back_vertical_gap_m=pos2[0, 1] - it.human_sites[0, 1],
+            exo_pitch_rad=state.exo_qpos[self.pitch_dof],
+            force_on_human_n=force_on_human,
+        )
         return new_state, info
 
     # --- observation helpers -----------------------------------------------------
@@ -454,10 +511,16 @@ class CoupledModel:
         qvel = qvel.at[:2].set(root_vel)
         anchor = points[n_hei:, 0]
         return PhysicsState(
-            exo_qpos=qpos, exo_qvel=qvel, human_root_pos=self.root_offset + root_slide,
-            human_root_vel=root_vel, friction_anchor_x=anchor, substep=jnp.zeros((), jnp.int32),
+            exo_qpos=qpos,
+            exo_qvel=qvel,
+            human_root_pos=self.root_offset + root_slide,
+            human_root_vel=root_vel,
+            friction_anchor_x=anchor,
+            substep=jnp.zeros((), jnp.int32),
             time_s=jnp.zeros(()),
-            period_s=period_s, phase0=phase0)
+            period_s=period_s,
+            phase0=phase0,
+        )
 
 
 def exo_joint_state(state: PhysicsState):
@@ -467,8 +530,9 @@ def exo_joint_state(state: PhysicsState):
     return jnp.stack([angles, rates], -1).reshape(*angles.shape[:-1], 14)
 
 
-def simulate(model: CoupledModel, state: PhysicsState, n_substeps: int,
-             torque_fn: Optional[Callable] = None, carry=None):
+def simulate(
+    model: CoupledModel, state: PhysicsState, n_substeps: int, torque_fn: Optional[Callable] = None, carry=None
+):
     """Run `n_substeps` with torques from `torque_fn(state, carry) -> (torque, carry)`
     (default: passive, zero torque), under lax.scan; returns (state, carry, infos)."""
     if torque_fn is None:

@@ -92,8 +92,11 @@ class RandomizationConfig:
     def __post_init__(self):
         for name in _RANGE_LIMITS:  # (low, high) pairs of numbers, lists accepted (JSON)
             value = getattr(self, name)
-            if not (isinstance(value, (list, tuple)) and len(value) == 2
-                    and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+            if not (
+                isinstance(value, (list, tuple))
+                and len(value) == 2
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+            ):
                 raise ValueError(f"RandomizationConfig.{name} must be a (low, high) pair of numbers, got {value!r}")
             object.__setattr__(self, name, (float(value[0]), float(value[1])))
         config_util.check_fields(self, _RULES)
@@ -124,12 +127,20 @@ def substeps_of(seconds: float) -> int:
 
 # Bounds of each range field: what the models can take.
 _RANGE_LIMITS = {
-    "stature_m": (1.2, 2.2), "body_mass_kg": (30.0, 150.0), "segment_scale": (0.8, 1.2),
-    "amplitude_scale": (0.0, 2.0), "harmonic_scale": (0.0, 2.0), "speed_range_kmh": (0.5, 12.0),
-    "strap_stiffness_scale": (0.1, 10.0), "strap_damping_scale": (0.1, 10.0),
-    "exo_mass_scale": (0.1, 10.0), "actuator_strength": (0.0, 10.0),
-    "joint_friction_nms_per_rad": (0.0, 100.0), "ground_friction_scale": (0.1, 3.0),
-    "obs_latency_s": (0.0, 0.04), "action_latency_s": (0.0, 0.04),
+    "stature_m": (1.2, 2.2),
+    "body_mass_kg": (30.0, 150.0),
+    "segment_scale": (0.8, 1.2),
+    "amplitude_scale": (0.0, 2.0),
+    "harmonic_scale": (0.0, 2.0),
+    "speed_range_kmh": (0.5, 12.0),
+    "strap_stiffness_scale": (0.1, 10.0),
+    "strap_damping_scale": (0.1, 10.0),
+    "exo_mass_scale": (0.1, 10.0),
+    "actuator_strength": (0.0, 10.0),
+    "joint_friction_nms_per_rad": (0.0, 100.0),
+    "ground_friction_scale": (0.1, 3.0),
+    "obs_latency_s": (0.0, 0.04),
+    "action_latency_s": (0.0, 0.04),
 }
 _nonneg = lambda v: 0 <= v < math.inf
 _RULES = {  # the scalar fields (the ranges are checked in __post_init__)
@@ -139,9 +150,19 @@ _RULES = {  # the scalar fields (the ranges are checked in __post_init__)
     "period_jitter": (float, lambda v: 0 <= v < 0.5, "a float in [0, 0.5)"),
     "speed_change": (float, lambda v: 0 <= v < 0.9, "a float in [0, 0.9)"),
     "cuff_offset_m": (float, lambda v: 0 <= v <= 0.05, "a float in [0, 0.05] m"),
-    **{name: (float, _nonneg, "a finite float >= 0") for name in (
-        "angle_noise_rad", "rate_noise_rad_per_s", "hei_noise_n", "hei_noise_fraction",
-        "angle_offset_max_rad", "rate_offset_max_rad_per_s", "hei_offset_max_n", "drift_fraction_per_sqrt_s")},
+    **{
+        name: (float, _nonneg, "a finite float >= 0")
+        for name in (
+            "angle_noise_rad",
+            "rate_noise_rad_per_s",
+            "hei_noise_n",
+            "hei_noise_fraction",
+            "angle_offset_max_rad",
+            "rate_offset_max_rad_per_s",
+            "hei_offset_max_n",
+            "drift_fraction_per_sqrt_s",
+        )
+    },
 }
 BACK_TORQUE_ARM_M = 0.1  # the back torque sensor's noise and offset: the force figures x this
 
@@ -175,8 +196,12 @@ class WearerPool:
     """Wearers built on the host, their differing model fields stacked (leading axis:
     wearer). `take(i)` gives one wearer's fields (traced index fine)."""
 
-    def __init__(self, wearers: Sequence[model_lib.Wearer], exo: model_lib.ExoDesign = model_lib.ExoDesign(),
-                 config: physics.PhysicsConfig = physics.PhysicsConfig()):
+    def __init__(
+        self,
+        wearers: Sequence[model_lib.Wearer],
+        exo: model_lib.ExoDesign = model_lib.ExoDesign(),
+        config: physics.PhysicsConfig = physics.PhysicsConfig(),
+    ):
         if not wearers:
             raise ValueError("WearerPool needs at least one wearer")
         self.wearers = tuple(wearers)
@@ -193,8 +218,9 @@ class WearerPool:
                 self._stacked[i] = jnp.asarray(np.stack(values))
         self._leaves = leaves
         human_fields = ("body_pos", "body_ipos", "body_mass", "site_pos")
-        self._human = {f: jnp.asarray(np.stack([getattr(m.human, f) for m in models]), jnp.float32)
-                       for f in human_fields}
+        self._human = {
+            f: jnp.asarray(np.stack([getattr(m.human, f) for m in models]), jnp.float32) for f in human_fields
+        }
         self._human_mass = jnp.asarray([m.human.mass_kg for m in models], jnp.float32)
         self._root_offset = jnp.stack([m.root_offset for m in models])
         self.stride_length_m = np.array([w.stride_length_m for w in self.wearers], np.float32)
@@ -204,8 +230,12 @@ class WearerPool:
         return len(self.wearers)
 
     @classmethod
-    def draw(cls, config: RandomizationConfig, exo: model_lib.ExoDesign = model_lib.ExoDesign(),
-             physics_config: physics.PhysicsConfig = physics.PhysicsConfig()) -> "WearerPool":
+    def draw(
+        cls,
+        config: RandomizationConfig,
+        exo: model_lib.ExoDesign = model_lib.ExoDesign(),
+        physics_config: physics.PhysicsConfig = physics.PhysicsConfig(),
+    ) -> "WearerPool":
         """`config.wearer_pool_size` wearers from the config's ranges (its own seed); the
         first is the default wearer, so that the nominal body is always in the pool."""
         rng = np.random.default_rng(config.wearer_pool_seed)
@@ -214,8 +244,8 @@ class WearerPool:
         stature, mass = u(config.stature_m), u(config.body_mass_kg)
         thigh, shank = u(config.segment_scale), u(config.segment_scale)
         wearers = [model_lib.Wearer()] + [
-            model_lib.Wearer(float(s), float(m), float(t), float(k))
-            for s, m, t, k in zip(stature, mass, thigh, shank)]
+            model_lib.Wearer(float(s), float(m), float(t), float(k)) for s, m, t, k in zip(stature, mass, thigh, shank)
+        ]
         return cls(wearers, exo, physics_config)
 
     def take(self, index):
@@ -234,15 +264,26 @@ def nominal(model: physics.CoupledModel) -> Variation:
     ones = lambda *shape: jnp.ones(shape, jnp.float32)
     n_bodies = model.mj_exo.nbody - 1
     return Variation(
-        wearer_index=jnp.zeros((), jnp.int32), amplitude_scale=ones(gait.NUM_JOINTS),
-        harmonic_scale=ones(model.gait.n_harmonics, gait.NUM_JOINTS), angle_offset_rad=zeros(gait.NUM_JOINTS),
+        wearer_index=jnp.zeros((), jnp.int32),
+        amplitude_scale=ones(gait.NUM_JOINTS),
+        harmonic_scale=ones(model.gait.n_harmonics, gait.NUM_JOINTS),
+        angle_offset_rad=zeros(gait.NUM_JOINTS),
         pace=gait.PhaseModulation(zeros(N_PACE_TERMS), ones(N_PACE_TERMS), zeros(N_PACE_TERMS)),
-        strap_stiffness_scale=ones(N_STRAPS), strap_damping_scale=ones(N_STRAPS),
-        cuff_offset_m=zeros(len(CUFF_SITES)), exo_mass_scale=ones(n_bodies),
-        actuator_strength=ones(len(constants.ACTION_JOINTS)), joint_friction_nms_per_rad=zeros(N_EXO_JOINTS),
-        ground_friction_scale=f32(1.0), obs_noise_std=zeros(N_OBS), hei_noise_fraction=f32(0.0),
-        obs_offset=zeros(N_OBS), obs_drift_std=zeros(N_OBS), obs_offset_max=zeros(N_OBS),
-        obs_latency_substeps=jnp.zeros((), jnp.int32), action_latency_substeps=jnp.zeros((), jnp.int32))
+        strap_stiffness_scale=ones(N_STRAPS),
+        strap_damping_scale=ones(N_STRAPS),
+        cuff_offset_m=zeros(len(CUFF_SITES)),
+        exo_mass_scale=ones(n_bodies),
+        actuator_strength=ones(len(constants.ACTION_JOINTS)),
+        joint_friction_nms_per_rad=zeros(N_EXO_JOINTS),
+        ground_friction_scale=f32(1.0),
+        obs_noise_std=zeros(N_OBS),
+        hei_noise_fraction=f32(0.0),
+        obs_offset=zeros(N_OBS),
+        obs_drift_std=zeros(N_OBS),
+        obs_offset_max=zeros(N_OBS),
+        obs_latency_substeps=jnp.zeros((), jnp.int32),
+        action_latency_substeps=jnp.zeros((), jnp.int32),
+    )
 
 
 def per_signal(angle, rate, hei_n):
@@ -260,8 +301,14 @@ def speed_change_room(speed_kmh, speed_range_kmh):
     return jnp.clip(jnp.minimum(v_hi / speed_kmh - 1.0, 1.0 - v_lo / speed_kmh), 0.0, None)
 
 
-def sample(config: RandomizationConfig, rng: jax.Array, model: physics.CoupledModel, pool: WearerPool,
-           speed_kmh, wearer_index=None) -> tuple[Variation, jax.Array]:
+def sample(
+    config: RandomizationConfig,
+    rng: jax.Array,
+    model: physics.CoupledModel,
+    pool: WearerPool,
+    speed_kmh,
+    wearer_index=None,
+) -> tuple[Variation, jax.Array]:
     """One episode's draw and its mean gait period (jittable; vmap over `rng` and
     `speed_kmh` to batch): the period walks the drawn wearer's stride at `speed_kmh`.
     `wearer_index`: this wearer of the pool instead of a drawn one (the rest unchanged)."""
@@ -278,7 +325,8 @@ def sample(config: RandomizationConfig, rng: jax.Array, model: physics.CoupledMo
     pace = gait.PhaseModulation(
         amplitude=jnp.stack([slow, jitter]),
         frequency_hz=jnp.stack([u((), (0.05, 0.2)), u((), (0.35, 0.5)) / period_s]),
-        phase_rad=u((N_PACE_TERMS,), (0.0, 2.0 * math.pi)))
+        phase_rad=u((N_PACE_TERMS,), (0.0, 2.0 * math.pi)),
+    )
     noise_max = per_signal(config.angle_noise_rad, config.rate_noise_rad_per_s, config.hei_noise_n)
     offset_max = per_signal(config.angle_offset_max_rad, config.rate_offset_max_rad_per_s, config.hei_offset_max_n)
     latency = lambda r: jax.random.randint(next(keys), (), substeps_of(r[0]), substeps_of(r[1]) + 1)
@@ -301,7 +349,8 @@ def sample(config: RandomizationConfig, rng: jax.Array, model: physics.CoupledMo
         obs_drift_std=offset_max * config.drift_fraction_per_sqrt_s,
         obs_offset_max=offset_max,
         obs_latency_substeps=latency(config.obs_latency_s),
-        action_latency_substeps=latency(config.action_latency_s))
+        action_latency_substeps=latency(config.action_latency_s),
+    )
     return variation, period_s
 
 
@@ -314,22 +363,31 @@ def apply(model: physics.CoupledModel, pool: WearerPool, variation: Variation) -
     site_pos = mjx_exo.site_pos.at[exo_sites, 2].add(v.cuff_offset_m)
     human_site_pos = human_arrays["site_pos"].at[CUFF_SITE_INDEX, 1].add(v.cuff_offset_m)
     mass_scale = jnp.concatenate([jnp.ones(1), v.exo_mass_scale])
-    mjx_exo = mjx_exo.replace(site_pos=site_pos, body_mass=mjx_exo.body_mass * mass_scale,
-                              body_inertia=mjx_exo.body_inertia * mass_scale[:, None])
+    mjx_exo = mjx_exo.replace(
+        site_pos=site_pos,
+        body_mass=mjx_exo.body_mass * mass_scale,
+        body_inertia=mjx_exo.body_inertia * mass_scale[:, None],
+    )
     human = _human_kinematics(model.human, {**human_arrays, "site_pos": human_site_pos})
     series = model.gait
     shape = v.amplitude_scale[None] * v.harmonic_scale  # (H, 7)
     series = gait.GaitSeries(mean=series.mean + v.angle_offset_rad, cos=series.cos * shape, sin=series.sin * shape)
     joint_damping = jnp.zeros(model.mj_exo.nv).at[3:].set(v.joint_friction_nms_per_rad)
     return model.varied(
-        mjx_exo=mjx_exo, human=human, root_offset=root_offset, gait=series, phase_modulation=v.pace,
+        mjx_exo=mjx_exo,
+        human=human,
+        root_offset=root_offset,
+        gait=series,
+        phase_modulation=v.pace,
         back_torsion_stiffness=model.back_torsion_stiffness * v.strap_stiffness_scale[0],
         back_torsion_damping=model.back_torsion_damping * v.strap_damping_scale[0],
         hei_stiffness=model.hei_stiffness * v.strap_stiffness_scale[1:],
         hei_damping=model.hei_damping * v.strap_damping_scale[1:],
         friction_static=model.friction_static * v.ground_friction_scale,
         friction_dynamic=model.friction_dynamic * v.ground_friction_scale,
-        actuator_strength=v.actuator_strength, joint_damping_extra=joint_damping)
+        actuator_strength=v.actuator_strength,
+        joint_damping_extra=joint_damping,
+    )
 
 
 def _human_kinematics(template: physics.HumanKinematics, arrays: dict) -> physics.HumanKinematics:

@@ -109,14 +109,14 @@ class StrideFit:
 
     def unpack(self, v):
         """(correction coefficients (6, 1 + 2H), angles (N, 7), root x (N,), root z (N,), speed m/s)."""
-        a = v[:self.n_correction].reshape(len(LEG_JOINTS), 1 + 2 * self.n_harmonics)
+        a = v[: self.n_correction].reshape(len(LEG_JOINTS), 1 + 2 * self.n_harmonics)
         q = self.q_reference.copy()
         q[:, 1:] += self.design_q @ a.T
-        b = v[self.n_correction:]
+        b = v[self.n_correction :]
         hr = ROOT_HARMONICS
         speed = b[-1]
-        root_x = self.design_root[:, 1:] @ b[:2 * hr] + speed * self.period_s * self.phase  # mean x is free: none
-        root_z = self.design_root @ b[2 * hr:-1]
+        root_x = self.design_root[:, 1:] @ b[: 2 * hr] + speed * self.period_s * self.phase  # mean x is free: none
+        root_z = self.design_root @ b[2 * hr : -1]
         return a, q, root_x, root_z, speed
 
     def pack_root(self, root_x, root_z, speed):
@@ -140,8 +140,9 @@ class StrideFit:
             mujoco.mj_kinematics(m.mj_human, self._human)
             mujoco.mj_kinematics(m.mj_exo, self._exo)
             sites[k] = self._exo.site_xpos[m.contact_site_ids][:, [0, 2]]
-            weighted = ((m.mj_human.body_mass[:, None] * self._human.xipos).sum(0)
-                        + (m.mj_exo.body_mass[:, None] * self._exo.xipos).sum(0))
+            weighted = (m.mj_human.body_mass[:, None] * self._human.xipos).sum(0) + (
+                m.mj_exo.body_mass[:, None] * self._exo.xipos
+            ).sum(0)
             com[k] = weighted[[0, 2]] / self.mass_kg
         return sites + self.site_offset_m, com + self.com_offset_m
 
@@ -150,6 +151,7 @@ class StrideFit:
         the friction anchors are periodic (shifted back one stride at each wrap); a
         point that touches down between two samples anchors where it crossed the
         floor. Returns (normal, friction) (N, n)."""
+
         def step(anchor, k):
             i = k % N_PHASES
             wrap = jnp.where(i == 0, stride_m, 0.0)
@@ -161,6 +163,7 @@ class StrideFit:
             anchor = jnp.where(touchdown, x_before + s * (p[:, 0] - x_before), anchor)
             forces = self.model.ground_forces(p, v, anchor)
             return forces.anchor_x, (forces.normal, forces.friction)
+
         _, (normal, friction) = jax.lax.scan(step, pos[-1, :, 0], jnp.arange(2 * N_PHASES))
         return normal[N_PHASES:], friction[N_PHASES:]
 
@@ -173,8 +176,9 @@ class StrideFit:
         # float64: the fit differentiates by finite steps of 0.1 mm against metres.
         with jax.enable_x64():
             f64 = lambda y: jnp.asarray(y, jnp.float64)
-            normal, friction = self._ground(f64(np.stack([x, z], -1)), f64(velocity), f64(np.roll(z, 1, 0)),
-                                            f64(speed * self.period_s))
+            normal, friction = self._ground(
+                f64(np.stack([x, z], -1)), f64(velocity), f64(np.roll(z, 1, 0)), f64(speed * self.period_s)
+            )
             return np.asarray(normal), np.asarray(friction)
 
     # --- the problem ------------------------------------------------------------
@@ -184,30 +188,54 @@ class StrideFit:
         normal, friction = self.ground(sites, root_x, root_z, speed)
         vertical, horizontal = self.model.foot_totals(normal), self.model.foot_totals(friction)
         com_accel = self.time_derivative(com + np.stack([root_x - speed * self.period_s * self.phase, root_z], 1), 2)
-        newton = (np.stack([horizontal.sum(1), vertical.sum(1) - self.weight_n], 1) - self.mass_kg * com_accel)
+        newton = np.stack([horizontal.sum(1), vertical.sum(1) - self.weight_n], 1) - self.mass_kg * com_accel
         z = sites[..., 1] + root_z[:, None]
-        lowest = np.stack([z[:, :self.model.n_contact // 2].min(1), z[:, self.model.n_contact // 2:].min(1)], 1)
-        return dict(coefficients=a, q=q, root_x=root_x, root_z=root_z, speed=speed, vertical_n=vertical,
-                    horizontal_n=horizontal, newton_n=newton, lowest_m=lowest)
+        lowest = np.stack([z[:, : self.model.n_contact // 2].min(1), z[:, self.model.n_contact // 2 :].min(1)], 1)
+        return dict(
+            coefficients=a,
+            q=q,
+            root_x=root_x,
+            root_z=root_z,
+            speed=speed,
+            vertical_n=vertical,
+            horizontal_n=horizontal,
+            newton_n=newton,
+            lowest_m=lowest,
+        )
 
     def residuals(self, v):
         e = self.evaluate(v)
         h = self.n_harmonics
         stiffer = 1 + HARMONIC_PRIOR_SLOPE * np.concatenate([[0.0], np.arange(1, h + 1), np.arange(1, h + 1)])
         w = self.weight_n
-        return np.concatenate([
-            (np.where(self.swing, np.minimum(e["lowest_m"] - SWING_CLEARANCE_M, 0.0), 0.0) / CLEARANCE_SCALE_M).ravel(),
-            (np.minimum(e["q"][:, self.knees] - self.straightest_knee_rad, 0.0) / KNEE_LIMIT_SCALE_RAD).ravel(),
-            (e["newton_n"] / (NEWTON_SCALE_BW * w)).ravel(),
-            ((e["vertical_n"] - self.target_vertical_n) / (VERTICAL_SCALE_BW * w)).ravel(),
-            ((e["horizontal_n"] - self.target_horizontal_n) / (HORIZONTAL_SCALE_BW * w)).ravel(),
-            ((np.sqrt(np.maximum(e["vertical_n"], 0.0) + ROOT_FORCE_FLOOR_N)
-              - np.sqrt(self.target_vertical_n + ROOT_FORCE_FLOOR_N)) / ROOT_FORCE_SCALE).ravel(),
-            (PRIOR_WEIGHT * e["coefficients"] / PRIOR_SCALE_RAD * stiffer[None]).ravel()])
+        return np.concatenate(
+            [
+                (
+                    np.where(self.swing, np.minimum(e["lowest_m"] - SWING_CLEARANCE_M, 0.0), 0.0) / CLEARANCE_SCALE_M
+                ).ravel(),
+                (np.minimum(e["q"][:, self.knees] - self.straightest_knee_rad, 0.0) / KNEE_LIMIT_SCALE_RAD).ravel(),
+                (e["newton_n"] / (NEWTON_SCALE_BW * w)).ravel(),
+                ((e["vertical_n"] - self.target_vertical_n) / (VERTICAL_SCALE_BW * w)).ravel(),
+                ((e["horizontal_n"] - self.target_horizontal_n) / (HORIZONTAL_SCALE_BW * w)).ravel(),
+                (
+                    (
+                        np.sqrt(np.maximum(e["vertical_n"], 0.0) + ROOT_FORCE_FLOOR_N)
+                        - np.sqrt(self.target_vertical_n + ROOT_FORCE_FLOOR_N)
+                    )
+                    / ROOT_FORCE_SCALE
+                ).ravel(),
+                (PRIOR_WEIGHT * e["coefficients"] / PRIOR_SCALE_RAD * stiffer[None]).ravel(),
+            ]
+        )
 
     def solve(self, v0, max_evaluations: int):
-        scale = np.concatenate([np.full(self.n_correction, 0.5 * PRIOR_SCALE_RAD),
-                                np.full(self.n_unknowns - self.n_correction - 1, 0.002), [0.01]])
+        scale = np.concatenate(
+            [
+                np.full(self.n_correction, 0.5 * PRIOR_SCALE_RAD),
+                np.full(self.n_unknowns - self.n_correction - 1, 0.002),
+                [0.01],
+            ]
+        )
         return optimize.least_squares(self.residuals, v0, x_scale=scale, max_nfev=max_evaluations, diff_step=1e-4)
 
     def coefficients(self, correction: dict):
@@ -215,16 +243,22 @@ class StrideFit:
         h = self.n_harmonics
         a = np.zeros((len(LEG_JOINTS), 1 + 2 * h))
         a[:, 0] = correction["mean_rad"]
-        a[:, 1:h + 1] = np.asarray(correction["cos_rad"]).T
-        a[:, h + 1:] = np.asarray(correction["sin_rad"]).T
+        a[:, 1 : h + 1] = np.asarray(correction["cos_rad"]).T
+        a[:, h + 1 :] = np.asarray(correction["sin_rad"]).T
         return a.ravel()
 
     def correction(self, v) -> dict:
         """The correction in the form gait.add_correction reads (and the file holds)."""
         a = self.unpack(v)[0]
         h = self.n_harmonics
-        return {"joints": list(LEG_JOINTS), "n_harmonics": h, "period_s": self.period_s,
-                "mean_rad": a[:, 0].tolist(), "cos_rad": a[:, 1:h + 1].T.tolist(), "sin_rad": a[:, h + 1:].T.tolist()}
+        return {
+            "joints": list(LEG_JOINTS),
+            "n_harmonics": h,
+            "period_s": self.period_s,
+            "mean_rad": a[:, 0].tolist(),
+            "cos_rad": a[:, 1 : h + 1].T.tolist(),
+            "sin_rad": a[:, h + 1 :].T.tolist(),
+        }
 
 
 def passive_rollout(model: physics.CoupledModel, series: gait.GaitSeries, period_s: float, cycles: int):
@@ -232,6 +266,7 @@ def passive_rollout(model: physics.CoupledModel, series: gait.GaitSeries, period
     exo qpos, the human root and the SubstepInfo (host arrays). The series is an
     argument of the program, so every iteration's is the same program (the
     persistent compilation cache compiles it once)."""
+
     def run(series):
         m = copy.copy(model)  # the same model reading the traced series
         m.gait = series
@@ -240,6 +275,7 @@ def passive_rollout(model: physics.CoupledModel, series: gait.GaitSeries, period
         def body(s, _):
             s_next, info = m.substep(s, jnp.zeros(len(constants.ACTION_JOINTS)))
             return s_next, (s.exo_qpos, s.human_root_pos, info)
+
         return jax.lax.scan(body, state, None, length=int(np.ceil(cycles * period_s / model.dt)))[1]
 
     return jax.tree.map(np.asarray, jax.jit(run)(series))
@@ -258,8 +294,12 @@ def measured_lag(fit: StrideFit, q, exo_qpos, human_root):
         for qpos in (np.concatenate([human_root[k[i]] - offset, q[i]]), exo_qpos[k[i]]):
             exo.qpos[:] = qpos
             mujoco.mj_kinematics(m.mj_exo, exo)
-            poses.append((exo.site_xpos[m.contact_site_ids][:, [0, 2]].copy(),
-                          (m.mj_exo.body_mass[:, None] * exo.xipos).sum(0)[[0, 2]] / fit.mass_kg))
+            poses.append(
+                (
+                    exo.site_xpos[m.contact_site_ids][:, [0, 2]].copy(),
+                    (m.mj_exo.body_mass[:, None] * exo.xipos).sum(0)[[0, 2]] / fit.mass_kg,
+                )
+            )
         sites[i], com[i] = poses[1][0] - poses[0][0], poses[1][1] - poses[0][1]
     return fit.low_pass(sites), fit.low_pass(com)
 
@@ -284,11 +324,17 @@ def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: Optiona
     history: list[dict[str, Any]] = [{"iteration": 0, "grf": _grf_summary(simulated_grf(model, rollout[2], period))}]
     log(f"{'IK angles as measured' if start is None else 'start'}: {history[0]['grf']}")
     # The root starts on its simulated trajectory.
-    root = rollout[1][-int(round(period / model.dt)) - 1:] - np.asarray(model.root_offset)
+    root = rollout[1][-int(round(period / model.dt)) - 1 :] - np.asarray(model.root_offset)
     speed = float(root[-1, 0] - root[0, 0]) / period
     grid = np.arange(len(root) - 1) / (len(root) - 1)
-    v = np.concatenate([v_correction, fit.pack_root(
-        np.interp(fit.phase, grid, root[:-1, 0] - root[0, 0]), np.interp(fit.phase, grid, root[:-1, 1]), speed)])
+    v = np.concatenate(
+        [
+            v_correction,
+            fit.pack_root(
+                np.interp(fit.phase, grid, root[:-1, 0] - root[0, 0]), np.interp(fit.phase, grid, root[:-1, 1]), speed
+            ),
+        ]
+    )
     q = fit.unpack(v)[1]
     best: tuple[float, Optional[dict], int] = (bound_excess(history[0]["grf"]), None, 0)
     for it in range(1, iterations + 1):
@@ -301,43 +347,70 @@ def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: Optiona
         rollout = passive_rollout(model, gait.add_correction(series, fit.correction(v)), period, SIMULATED_CYCLES)
         correction = np.rad2deg(q - fit.q_reference)[:, 1:]
         entry: dict[str, Any]
-        entry = {"iteration": it, "cost": float(solution.cost), "wall_clock_s": time.time() - clock,
-                 "fit_vertical_r": [_corr(e["vertical_n"][:, k], fit.target_vertical_n[:, k]) for k in range(2)],
-                 "fit_horizontal_r": [_corr(e["horizontal_n"][:, k], fit.target_horizontal_n[:, k]) for k in range(2)],
-                 "fit_newton_rms_bw": float(np.sqrt(np.mean(e["newton_n"] ** 2)) / fit.weight_n),
-                 "speed_m_per_s": float(e["speed"]),
-                 "correction_rms_deg": dict(zip(LEG_JOINTS, np.sqrt(np.mean(correction ** 2, 0)).tolist())),
-                 "correction_max_deg": dict(zip(LEG_JOINTS, np.abs(correction).max(0).tolist())),
-                 "grf": _grf_summary(simulated_grf(model, rollout[2], period))}
+        entry = {
+            "iteration": it,
+            "cost": float(solution.cost),
+            "wall_clock_s": time.time() - clock,
+            "fit_vertical_r": [_corr(e["vertical_n"][:, k], fit.target_vertical_n[:, k]) for k in range(2)],
+            "fit_horizontal_r": [_corr(e["horizontal_n"][:, k], fit.target_horizontal_n[:, k]) for k in range(2)],
+            "fit_newton_rms_bw": float(np.sqrt(np.mean(e["newton_n"] ** 2)) / fit.weight_n),
+            "speed_m_per_s": float(e["speed"]),
+            "correction_rms_deg": dict(zip(LEG_JOINTS, np.sqrt(np.mean(correction**2, 0)).tolist())),
+            "correction_max_deg": dict(zip(LEG_JOINTS, np.abs(correction).max(0).tolist())),
+            "grf": _grf_summary(simulated_grf(model, rollout[2], period)),
+        }
         entry["bound_excess"] = bound_excess(entry["grf"])
         history.append(entry)
         if entry["bound_excess"] <= best[0]:  # as good as the start is kept: it is the newer fit
             best = (entry["bound_excess"], fit.correction(v), it)
-        log(f"iteration {it}: {entry['grf']} (correction RMS up to "
-            f"{max(entry['correction_rms_deg'].values()):.1f} deg, {entry['wall_clock_s']:.0f} s)")
+        log(
+            f"iteration {it}: {entry['grf']} (correction RMS up to "
+            f"{max(entry['correction_rms_deg'].values()):.1f} deg, {entry['wall_clock_s']:.0f} s)"
+        )
     if best[1] is None:
         raise RuntimeError("every iteration missed the GRF bounds by more than the start did; nothing written")
-    report = {"iterations": history, "kept_iteration": best[2],
-              "settings": {"n_phases": N_PHASES, "root_harmonics": ROOT_HARMONICS,
-                           "prior_scale_deg": float(np.rad2deg(PRIOR_SCALE_RAD)), "prior_weight": PRIOR_WEIGHT,
-                           "swing_clearance_m": SWING_CLEARANCE_M, "evaluations_per_fit": evaluations_per_fit,
-                           "started_from_a_correction": start is not None}}
+    report = {
+        "iterations": history,
+        "kept_iteration": best[2],
+        "settings": {
+            "n_phases": N_PHASES,
+            "root_harmonics": ROOT_HARMONICS,
+            "prior_scale_deg": float(np.rad2deg(PRIOR_SCALE_RAD)),
+            "prior_weight": PRIOR_WEIGHT,
+            "swing_clearance_m": SWING_CLEARANCE_M,
+            "evaluations_per_fit": evaluations_per_fit,
+            "started_from_a_correction": start is not None,
+        },
+    }
     return {"correction": best[1], "report": report}
 
 
 def bound_excess(grf: dict) -> float:
     """How far a _grf_summary misses validate's GRF bounds: the sum of each miss over
     its bound (0 when all hold)."""
-    b = {k: validate.BOUNDS[k] for k in ("vertical_r", "vertical_peak_error", "pair_max_bw",
-                                                  "stance_fraction_error", "double_support_fraction",
-                                                  "horizontal_r", "horizontal_peak_error")}
-    misses = ([max(0.0, 1 - r / b["vertical_r"]) for r in grf["vertical_r"]]
-              + [max(0.0, abs(e) / b["vertical_peak_error"] - 1) for e in grf["peak_error"]]
-              + [max(0.0, grf["pair_max_bw"] / b["pair_max_bw"] - 1),
-                 max(0.0, 1 - grf["double_support"] / b["double_support_fraction"])]
-              + [max(0.0, e / b["stance_fraction_error"] - 1) for e in grf["stance_fraction_error"]]
-              + [max(0.0, 1 - r / b["horizontal_r"]) for r in grf["horizontal_r"]]
-              + [max(0.0, abs(e) / b["horizontal_peak_error"] - 1) for e in grf["horizontal_peak_error"]])
+    b = {
+        k: validate.BOUNDS[k]
+        for k in (
+            "vertical_r",
+            "vertical_peak_error",
+            "pair_max_bw",
+            "stance_fraction_error",
+            "double_support_fraction",
+            "horizontal_r",
+            "horizontal_peak_error",
+        )
+    }
+    misses = (
+        [max(0.0, 1 - r / b["vertical_r"]) for r in grf["vertical_r"]]
+        + [max(0.0, abs(e) / b["vertical_peak_error"] - 1) for e in grf["peak_error"]]
+        + [
+            max(0.0, grf["pair_max_bw"] / b["pair_max_bw"] - 1),
+            max(0.0, 1 - grf["double_support"] / b["double_support_fraction"]),
+        ]
+        + [max(0.0, e / b["stance_fraction_error"] - 1) for e in grf["stance_fraction_error"]]
+        + [max(0.0, 1 - r / b["horizontal_r"]) for r in grf["horizontal_r"]]
+        + [max(0.0, abs(e) / b["horizontal_peak_error"] - 1) for e in grf["horizontal_peak_error"]]
+    )
     return float(sum(misses))
 
 
@@ -348,15 +421,18 @@ def _corr(a, b):
 def _grf_summary(grf: dict) -> dict:
     """The issue's GRF measures, compact: per foot r, peak errors; the pair's maximum."""
     feet = grf["feet"]
-    return {"vertical_r": [round(feet[f]["vertical_r"], 4) for f in feet],
-            "peak_error": [round(e, 3) for f in feet for e in feet[f]["peak_error"].values()],
-            "horizontal_r": [round(feet[f]["horizontal_r"], 4) for f in feet],
-            "horizontal_peak_error": [round(e, 3) for f in feet for e in feet[f]["horizontal_peak_error"].values()],
-            "stance_fraction": [round(feet[f]["stance_fraction_sim"], 3) for f in feet],
-            "stance_fraction_error": [round(abs(feet[f]["stance_fraction_sim"]
-                                                - feet[f]["stance_fraction_measured"]), 3)
-                                      for f in feet],
-            "double_support": round(grf["double_support_sim"], 3), "pair_max_bw": round(grf["pair_max_bw_sim"], 3)}
+    return {
+        "vertical_r": [round(feet[f]["vertical_r"], 4) for f in feet],
+        "peak_error": [round(e, 3) for f in feet for e in feet[f]["peak_error"].values()],
+        "horizontal_r": [round(feet[f]["horizontal_r"], 4) for f in feet],
+        "horizontal_peak_error": [round(e, 3) for f in feet for e in feet[f]["horizontal_peak_error"].values()],
+        "stance_fraction": [round(feet[f]["stance_fraction_sim"], 3) for f in feet],
+        "stance_fraction_error": [
+            round(abs(feet[f]["stance_fraction_sim"] - feet[f]["stance_fraction_measured"]), 3) for f in feet
+        ],
+        "double_support": round(grf["double_support_sim"], 3),
+        "pair_max_bw": round(grf["pair_max_bw_sim"], 3),
+    }
 
 
 def main(argv=None):
@@ -365,8 +441,9 @@ def main(argv=None):
     parser.add_argument("--iterations", type=int, default=3, help="fit-then-simulate rounds (default 3)")
     parser.add_argument("--evaluations", type=int, default=30, help="residual evaluations per fit (default 30)")
     parser.add_argument("--start", type=pathlib.Path, help="a reference_correction.json to start from")
-    parser.add_argument("--install", action="store_true",
-                        help=f"also write the correction to {gait.CORRECTION_PATH} (the model's data)")
+    parser.add_argument(
+        "--install", action="store_true", help=f"also write the correction to {gait.CORRECTION_PATH} (the model's data)"
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     if args.iterations < 1:

@@ -32,8 +32,7 @@ class Restored(NamedTuple):
 
 
 def manager(directory, max_to_keep: int) -> ocp.CheckpointManager:
-    options = ocp.CheckpointManagerOptions(
-        max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False)
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False)
     return ocp.CheckpointManager(pathlib.Path(directory).absolute(), options=options)
 
 
@@ -47,8 +46,13 @@ def save(checkpoints: ocp.CheckpointManager, step: int, state, host: dict, selec
     checkpoints.save(step, args=ocp.args.Composite(**items))
 
 
-_JSON_FILES = ("_CHECKPOINT_METADATA", f"{STATE}/_METADATA", f"{STATE}/_sharding",
-               f"{STATE}/array_metadatas/process_0", f"{HOST}/metadata")
+_JSON_FILES = (
+    "_CHECKPOINT_METADATA",
+    f"{STATE}/_METADATA",
+    f"{STATE}/_sharding",
+    f"{STATE}/array_metadatas/process_0",
+    f"{HOST}/metadata",
+)
 
 
 def _bad_file(step_dir: pathlib.Path, err: BaseException) -> pathlib.Path:
@@ -81,8 +85,7 @@ def _reason(err: BaseException) -> str:
     return f"{type(err).__name__}: {(text.splitlines() or [''])[0][:200]}"
 
 
-def _restore_step(checkpoints: ocp.CheckpointManager, step: int, abstract_state,
-                  abstract_selected) -> Restored:
+def _restore_step(checkpoints: ocp.CheckpointManager, step: int, abstract_state, abstract_selected) -> Restored:
     """One checkpoint, or CheckpointError naming the step and the file."""
     step_dir = pathlib.Path(checkpoints.directory) / str(step)
     items = {STATE: ocp.args.StandardRestore(abstract_state), HOST: ocp.args.JsonRestore()}
@@ -92,8 +95,9 @@ def _restore_step(checkpoints: ocp.CheckpointManager, step: int, abstract_state,
     try:
         out = checkpoints.restore(step, args=ocp.args.Composite(**items))
     except Exception as err:  # noqa: BLE001 (orbax and tensorstore raise many kinds)
-        raise CheckpointError(f"checkpoint {step} is corrupt or partial: "
-                              f"{_bad_file(step_dir, err)}: {_reason(err)}") from err
+        raise CheckpointError(
+            f"checkpoint {step} is corrupt or partial: {_bad_file(step_dir, err)}: {_reason(err)}"
+        ) from err
     if not isinstance(out[HOST], dict):
         raise CheckpointError(f"checkpoint {step} is corrupt or partial: {step_dir / HOST}: not a JSON object")
     return Restored(out[STATE], out[SELECTED] if SELECTED in items else None, out[HOST], step)
@@ -108,8 +112,13 @@ def _set_aside(directory: pathlib.Path, steps, suffix: str) -> None:
         print(f"moved checkpoint {s} to {target}", file=sys.stderr, flush=True)
 
 
-def restore(checkpoints: ocp.CheckpointManager, abstract_state, abstract_selected=None,
-            step: Optional[int] = None, set_aside: bool = False) -> Restored:
+def restore(
+    checkpoints: ocp.CheckpointManager,
+    abstract_state,
+    abstract_selected=None,
+    step: Optional[int] = None,
+    set_aside: bool = False,
+) -> Restored:
     """Checkpoint `step`, or the newest one that restores.
 
     A checkpoint that does not restore is CheckpointError where `step` names it; else one
@@ -120,10 +129,9 @@ def restore(checkpoints: ocp.CheckpointManager, abstract_state, abstract_selecte
     directory = pathlib.Path(checkpoints.directory)
     steps = sorted(checkpoints.all_steps(), reverse=True)
     if step is not None and step not in steps:
-        raise FileNotFoundError(f"no checkpoint of step {step} in {directory}; saved steps: "
-                                f"{sorted(steps)}")
+        raise FileNotFoundError(f"no checkpoint of step {step} in {directory}; saved steps: {sorted(steps)}")
     failed = []
-    for candidate in ([step] if step is not None else steps):
+    for candidate in [step] if step is not None else steps:
         try:
             restored = _restore_step(checkpoints, candidate, abstract_state, abstract_selected)
         except CheckpointError as err:
@@ -137,13 +145,18 @@ def restore(checkpoints: ocp.CheckpointManager, abstract_state, abstract_selecte
             _set_aside(directory, [s for s in steps if s > candidate and s not in failed], "rolled_back")
             checkpoints.reload()
         if failed:
-            print(f"{'resuming from' if set_aside else 'using'} checkpoint {candidate}, the newest "
-                  f"intact one in {directory}", file=sys.stderr, flush=True)
+            print(
+                f"{'resuming from' if set_aside else 'using'} checkpoint {candidate}, the newest "
+                f"intact one in {directory}",
+                file=sys.stderr,
+                flush=True,
+            )
         return restored
     if not steps:
         raise FileNotFoundError(f"no checkpoint in {directory}")
-    raise CheckpointError(f"no intact checkpoint in {directory}: steps {sorted(failed)} are all "
-                          f"corrupt or partial (see the lines above)")
+    raise CheckpointError(
+        f"no intact checkpoint in {directory}: steps {sorted(failed)} are all corrupt or partial (see the lines above)"
+    )
 
 
 def load(run_dir, abstract_state, step: Optional[int] = None) -> Restored:
@@ -156,8 +169,6 @@ def load(run_dir, abstract_state, step: Optional[int] = None) -> Restored:
 def export_policy(path, train_state) -> None:
     """Saves what the deterministic policy needs, actor parameters and normaliser, as the
     policy/ folder of runs before lehpa_mjx.training (which lehpa_mjx.export still reads)."""
-    tree = {"actor_params": train_state.learner.actor_params,
-            "normalizer": train_state.normalizer}
+    tree = {"actor_params": train_state.learner.actor_params, "normalizer": train_state.normalizer}
     with ocp.Checkpointer(ocp.StandardCheckpointHandler()) as checkpointer:
-        checkpointer.save(pathlib.Path(path).absolute(), args=ocp.args.StandardSave(tree),
-                          force=True)
+        checkpointer.save(pathlib.Path(path).absolute(), args=ocp.args.StandardSave(tree), force=True)

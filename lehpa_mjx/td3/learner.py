@@ -74,12 +74,14 @@ class TD3Config:
         if self.num_envs > self.buffer_capacity:
             raise ValueError(
                 f"TD3Config.num_envs ({self.num_envs}) must not exceed "
-                f"TD3Config.buffer_capacity ({self.buffer_capacity})")
+                f"TD3Config.buffer_capacity ({self.buffer_capacity})"
+            )
         for name in ("num_envs", "batch_size", "buffer_capacity"):
             if getattr(self, name) % self.data_shards:
                 raise ValueError(
                     f"TD3Config.{name} ({getattr(self, name)}) must be divisible by "
-                    f"TD3Config.data_shards ({self.data_shards})")
+                    f"TD3Config.data_shards ({self.data_shards})"
+                )
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "TD3Config":
@@ -89,8 +91,7 @@ class TD3Config:
 
     def to_dict(self) -> dict:
         """JSON-ready dict (tuples as lists); `from_dict(to_dict())` round-trips."""
-        return {k: list(v) if isinstance(v, tuple) else v
-                for k, v in dataclasses.asdict(self).items()}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
 
 
 def _positive(v):
@@ -154,21 +155,39 @@ class TD3(NamedTuple):
     chunk_fn: Callable
 
 
-_ACC_KEYS = ("episodes", "return_sum", "length_sum", "terminations", "reward_sum",
-             "critic_loss_sum", "q_sum", "critic_updates", "actor_loss_sum", "actor_updates")
+_ACC_KEYS = (
+    "episodes",
+    "return_sum",
+    "length_sum",
+    "terminations",
+    "reward_sum",
+    "critic_loss_sum",
+    "q_sum",
+    "critic_updates",
+    "actor_loss_sum",
+    "actor_updates",
+)
 
 
-def make_networks_for(observation_size: int, action_size: int, config: TD3Config,
-                      mirror: Optional[tuple[Sequence[int], Sequence[int]]] = None) -> td3_networks.TD3Networks:
+def make_networks_for(
+    observation_size: int,
+    action_size: int,
+    config: TD3Config,
+    mirror: Optional[tuple[Sequence[int], Sequence[int]]] = None,
+) -> td3_networks.TD3Networks:
     """The config's networks; `mirror` (the env's `mirror_indices`) is used only, and
     needed, with `config.mirror_actor`."""
     if config.mirror_actor and mirror is None:
-        raise ValueError("TD3Config.mirror_actor needs an env with a left-right mirror "
-                         "(its mirror_indices)")
+        raise ValueError("TD3Config.mirror_actor needs an env with a left-right mirror (its mirror_indices)")
     return td3_networks.make_networks(
-        observation_size, action_size, config.action_scale, config.actor_hidden,
-        config.critic_hidden, config.normalize_observations,
-        mirror if config.mirror_actor else None)
+        observation_size,
+        action_size,
+        config.action_scale,
+        config.actor_hidden,
+        config.critic_hidden,
+        config.normalize_observations,
+        mirror if config.mirror_actor else None,
+    )
 
 
 def _as_key(rng):
@@ -185,8 +204,7 @@ def make_mesh(num_devices: int = 1) -> jax.sharding.Mesh:
     """A one-axis mesh over the first `num_devices` devices of the default backend."""
     devices = jax.devices()
     if not 1 <= num_devices <= len(devices):
-        raise ValueError(f"{num_devices} devices asked for; the {jax.default_backend()} backend "
-                         f"has {len(devices)}")
+        raise ValueError(f"{num_devices} devices asked for; the {jax.default_backend()} backend has {len(devices)}")
     return jax.sharding.Mesh(np.asarray(devices[:num_devices]), (DATA_AXIS,))
 
 
@@ -198,13 +216,17 @@ def state_sharding(abstract: TrainState, mesh: jax.sharding.Mesh) -> TrainState:
     return sharding.replace(
         buffer=sharding.buffer.replace(data=jax.tree.map(lambda _: split, abstract.buffer.data)),
         env_state=jax.tree.map(lambda _: split, abstract.env_state),
-        episode_return=split, episode_length=split)
+        episode_return=split,
+        episode_length=split,
+    )
 
 
 def _where_done(done, fresh, stepped):
     """Per env, the fresh state where done else the stepped one."""
+
     def pick(a, b):
         return jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
+
     return jax.tree.map(pick, fresh, stepped)
 
 
@@ -219,14 +241,19 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
     if config.data_shards % mesh.size:
         raise ValueError(
             f"TD3Config.data_shards ({config.data_shards}) must be a multiple of the mesh's "
-            f"{mesh.size} devices: num_envs, batch_size and buffer_capacity are split over them")
+            f"{mesh.size} devices: num_envs, batch_size and buffer_capacity are split over them"
+        )
     obs_size, action_size = env.observation_size, env.action_size
     if not isinstance(obs_size, int):
         raise ValueError(f"env.observation_size must be an int (flat obs), got {obs_size!r}")
     networks = make_networks_for(obs_size, action_size, config, getattr(env, "mirror_indices", None))
     losses = td3_losses.make_losses(
-        networks, gamma=config.gamma, tau=config.tau, target_noise=config.target_noise,
-        target_noise_clip=config.target_noise_clip)
+        networks,
+        gamma=config.gamma,
+        tau=config.tau,
+        target_noise=config.target_noise,
+        target_noise_clip=config.target_noise_clip,
+    )
     actor_opt = optax.adam(config.actor_learning_rate)
     critic_opt = optax.adam(config.critic_learning_rate)
     n, a_max = config.num_envs, config.action_scale
@@ -238,69 +265,89 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         actor_params = networks.init_actor(k_actor)
         critic_params = networks.init_critic(k_critic)
         learner = LearnerState(
-            actor_params=actor_params, critic_params=critic_params,
+            actor_params=actor_params,
+            critic_params=critic_params,
             target_actor_params=jax.tree.map(jnp.copy, actor_params),
             target_critic_params=jax.tree.map(jnp.copy, critic_params),
             actor_opt_state=actor_opt.init(actor_params),
             critic_opt_state=critic_opt.init(critic_params),
-            grad_updates=jnp.zeros((), jnp.int32))
+            grad_updates=jnp.zeros((), jnp.int32),
+        )
         return TrainState(
-            learner=learner, normalizer=td3_networks.normalizer_init(obs_size),
-            buffer=replay.ReplayBuffer.create(config.buffer_capacity, obs_size, action_size,
-                                              config.data_shards),
+            learner=learner,
+            normalizer=td3_networks.normalizer_init(obs_size),
+            buffer=replay.ReplayBuffer.create(config.buffer_capacity, obs_size, action_size, config.data_shards),
             env_state=reset_envs(jax.random.split(k_env, n)),
             episode_return=jnp.zeros((n,), jnp.float32),
             episode_length=jnp.zeros((n,), jnp.int32),
-            iteration=jnp.zeros((), jnp.int32), rng=rng)
+            iteration=jnp.zeros((), jnp.int32),
+            rng=rng,
+        )
 
     def gradient_step(learner: LearnerState, normalizer, buffer, rng):
         """One critic update; actor and targets too on every policy_delay-th."""
         k_sample, k_noise = jax.random.split(rng)
         batch = buffer.sample(k_sample, config.batch_size)
         (critic_loss, aux), grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
-            learner.critic_params, learner.target_actor_params, learner.target_critic_params,
-            normalizer, batch, k_noise)
-        updates, critic_opt_state = critic_opt.update(
-            grads, learner.critic_opt_state, learner.critic_params)
+            learner.critic_params, learner.target_actor_params, learner.target_critic_params, normalizer, batch, k_noise
+        )
+        updates, critic_opt_state = critic_opt.update(grads, learner.critic_opt_state, learner.critic_params)
         critic_params = optax.apply_updates(learner.critic_params, updates)
         grad_updates = learner.grad_updates + 1
         update_actor = grad_updates % config.policy_delay == 0
 
         def actor_and_targets(operand):
             actor_params, actor_opt_state, target_actor, target_critic = operand
-            actor_loss, grads = jax.value_and_grad(losses.actor_loss)(
-                actor_params, critic_params, normalizer, batch)
+            actor_loss, grads = jax.value_and_grad(losses.actor_loss)(actor_params, critic_params, normalizer, batch)
             updates, actor_opt_state = actor_opt.update(grads, actor_opt_state, actor_params)
             actor_params = optax.apply_updates(actor_params, updates)
-            return (actor_params, actor_opt_state, losses.polyak(target_actor, actor_params),
-                    losses.polyak(target_critic, critic_params)), actor_loss
+            return (
+                actor_params,
+                actor_opt_state,
+                losses.polyak(target_actor, actor_params),
+                losses.polyak(target_critic, critic_params),
+            ), actor_loss
 
         (actor_params, actor_opt_state, target_actor, target_critic), actor_loss = jax.lax.cond(
-            update_actor, actor_and_targets, lambda operand: (operand, jnp.float32(0.0)),
-            (learner.actor_params, learner.actor_opt_state, learner.target_actor_params,
-             learner.target_critic_params))
+            update_actor,
+            actor_and_targets,
+            lambda operand: (operand, jnp.float32(0.0)),
+            (learner.actor_params, learner.actor_opt_state, learner.target_actor_params, learner.target_critic_params),
+        )
         learner = LearnerState(
-            actor_params=actor_params, critic_params=critic_params,
-            target_actor_params=target_actor, target_critic_params=target_critic,
-            actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
-            grad_updates=grad_updates)
-        stats = {"critic_loss_sum": critic_loss, "q_sum": aux["q_mean"],
-                 "critic_updates": jnp.float32(1.0), "actor_loss_sum": actor_loss,
-                 "actor_updates": update_actor.astype(jnp.float32)}
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_actor_params=target_actor,
+            target_critic_params=target_critic,
+            actor_opt_state=actor_opt_state,
+            critic_opt_state=critic_opt_state,
+            grad_updates=grad_updates,
+        )
+        stats = {
+            "critic_loss_sum": critic_loss,
+            "q_sum": aux["q_mean"],
+            "critic_updates": jnp.float32(1.0),
+            "actor_loss_sum": actor_loss,
+            "actor_updates": update_actor.astype(jnp.float32),
+        }
         return learner, stats
 
     def learn(learner, normalizer, buffer, iteration, rng):
         """K gradient steps after the warmup, none before."""
+
         def run(learner):
             learner, stats = jax.lax.scan(
                 lambda lrn, key: gradient_step(lrn, normalizer, buffer, key),
-                learner, jax.random.split(rng, config.grad_updates_per_step))
+                learner,
+                jax.random.split(rng, config.grad_updates_per_step),
+            )
             return learner, jax.tree.map(jnp.sum, stats)
 
         def skip(learner):
-            return learner, {k: jnp.float32(0.0) for k in
-                             ("critic_loss_sum", "q_sum", "critic_updates", "actor_loss_sum",
-                              "actor_updates")}
+            return learner, {
+                k: jnp.float32(0.0)
+                for k in ("critic_loss_sum", "q_sum", "critic_updates", "actor_loss_sum", "actor_updates")
+            }
 
         return jax.lax.cond(iteration >= warmup_iterations, run, skip, learner)
 
@@ -326,8 +373,9 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         done = stepped.done.astype(jnp.float32)
         truncation = stepped.info.get("truncation", jnp.zeros_like(done)).astype(jnp.float32)
         terminated = done * (1.0 - truncation)
-        buffer = ts.buffer.insert(replay.Transition(
-            obs=obs, action=action, reward=reward, next_obs=stepped.obs, terminated=terminated))
+        buffer = ts.buffer.insert(
+            replay.Transition(obs=obs, action=action, reward=reward, next_obs=stepped.obs, terminated=terminated)
+        )
 
         finished = done > 0.5
         episode_return = ts.episode_return + reward
@@ -335,7 +383,8 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         env_state = jax.lax.cond(
             jnp.any(finished),
             lambda: _where_done(finished, reset_envs(jax.random.split(k_reset, n)), stepped),
-            lambda: stepped)
+            lambda: stepped,
+        )
         learner, learn_stats = learn(ts.learner, normalizer, buffer, ts.iteration, k_learn)
 
         acc = dict(acc)
@@ -347,10 +396,15 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         for k, v in learn_stats.items():
             acc[k] += v
         ts = TrainState(
-            learner=learner, normalizer=normalizer, buffer=buffer, env_state=env_state,
+            learner=learner,
+            normalizer=normalizer,
+            buffer=buffer,
+            env_state=env_state,
             episode_return=jnp.where(finished, 0.0, episode_return),
             episode_length=jnp.where(finished, 0, episode_length),
-            iteration=ts.iteration + 1, rng=rng)
+            iteration=ts.iteration + 1,
+            rng=rng,
+        )
         return (ts, acc), None
 
     def train_chunk(ts: TrainState, num_iterations: int):
@@ -378,7 +432,15 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
 
     sharding = state_sharding(jax.eval_shape(init, jax.random.key(0)), mesh)
     replicated = NamedSharding(mesh, PartitionSpec())
-    return TD3(init=jax.jit(init, out_shardings=sharding),
-               train_chunk=jax.jit(train_chunk, static_argnums=1, donate_argnums=0,
-                                   in_shardings=(sharding,), out_shardings=(sharding, replicated)),
-               init_fn=init, chunk_fn=train_chunk)
+    return TD3(
+        init=jax.jit(init, out_shardings=sharding),
+        train_chunk=jax.jit(
+            train_chunk,
+            static_argnums=1,
+            donate_argnums=0,
+            in_shardings=(sharding,),
+            out_shardings=(sharding, replicated),
+        ),
+        init_fn=init,
+        chunk_fn=train_chunk,
+    )

@@ -39,28 +39,34 @@ def make_losses(
     """
     a_max = networks.action_scale
 
-    def target_q(target_actor_params, target_critic_params, normalizer, reward, next_obs,
-                 terminated, noise):
+    def target_q(target_actor_params, target_critic_params, normalizer, reward, next_obs, terminated, noise):
         """y = r + gamma (1 - terminated) min_i Q_i'(s', clip(pi'(s') + eps, -a_max, a_max)).
 
         `noise` is standard normal of the action's shape; eps = clip(target_noise * a_max * noise,
         -target_noise_clip * a_max, target_noise_clip * a_max). Only termination masks the
         bootstrap; a truncated transition bootstraps from its true `next_obs`.
         """
-        eps = jnp.clip(target_noise * a_max * noise, -target_noise_clip * a_max,
-                       target_noise_clip * a_max)
+        eps = jnp.clip(target_noise * a_max * noise, -target_noise_clip * a_max, target_noise_clip * a_max)
         next_action = networks.policy(target_actor_params, normalizer, next_obs)
         next_action = jnp.clip(next_action + eps, -a_max, a_max)
         next_q = jnp.min(networks.q(target_critic_params, normalizer, next_obs, next_action), axis=0)
         return reward + gamma * (1.0 - terminated) * next_q
 
-    def critic_loss(critic_params, target_actor_params, target_critic_params, normalizer,
-                    batch: replay.Transition, rng):
+    def critic_loss(
+        critic_params, target_actor_params, target_critic_params, normalizer, batch: replay.Transition, rng
+    ):
         """MSE(Q1, y) + MSE(Q2, y), y held fixed. Returns (loss, {"q_mean", "target_mean"})."""
         noise = jax.random.normal(rng, batch.action.shape, batch.action.dtype)
         y = jax.lax.stop_gradient(
-            target_q(target_actor_params, target_critic_params, normalizer, batch.reward,
-                     batch.next_obs, batch.terminated, noise)
+            target_q(
+                target_actor_params,
+                target_critic_params,
+                normalizer,
+                batch.reward,
+                batch.next_obs,
+                batch.terminated,
+                noise,
+            )
         )
         q = networks.q(critic_params, normalizer, batch.obs, batch.action)  # (2, batch)
         loss = jnp.sum(jnp.mean(jnp.square(q - y[None]), axis=1))
@@ -74,5 +80,4 @@ def make_losses(
     def polyak(target_params, online_params):
         return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target_params, online_params)
 
-    return TD3Losses(target_q=target_q, critic_loss=critic_loss, actor_loss=actor_loss,
-                     polyak=polyak)
+    return TD3Losses(target_q=target_q, critic_loss=critic_loss, actor_loss=actor_loss, polyak=polyak)

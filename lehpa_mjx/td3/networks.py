@@ -55,9 +55,7 @@ def normalizer_update(state: NormalizerState, obs: jax.Array) -> NormalizerState
     count = state.count + batch_count
     delta = batch_mean - state.mean
     mean = state.mean + delta * batch_count / count
-    summed_sq_dev = (
-        state.summed_sq_dev + batch_sq_dev + jnp.square(delta) * state.count * batch_count / count
-    )
+    summed_sq_dev = state.summed_sq_dev + batch_sq_dev + jnp.square(delta) * state.count * batch_count / count
     return NormalizerState(count=count, mean=mean, summed_sq_dev=summed_sq_dev)
 
 
@@ -85,11 +83,12 @@ class Mirror(NamedTuple):
 
 def check_mirror(mirror: Mirror, observation_size: int, action_size: int) -> None:
     """ValueError unless both indices are self-inverse permutations of the right sizes."""
-    for name, index, size in (("observation_index", mirror.observation_index, observation_size),
-                              ("action_index", mirror.action_index, action_size)):
+    for name, index, size in (
+        ("observation_index", mirror.observation_index, observation_size),
+        ("action_index", mirror.action_index, action_size),
+    ):
         if not policy_numpy.is_self_inverse_permutation(list(index), size):  # the exports' own check
-            raise ValueError(f"Mirror.{name} must be a self-inverse permutation of range({size}), "
-                             f"got {list(index)}")
+            raise ValueError(f"Mirror.{name} must be a self-inverse permutation of range({size}), got {list(index)}")
 
 
 # --- flax modules --------------------------------------------------------------

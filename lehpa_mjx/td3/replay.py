@@ -44,8 +44,7 @@ class ReplayBuffer:
         return self.capacity // self.shards
 
     @classmethod
-    def create(cls, capacity: int, observation_size: int, action_size: int,
-               shards: int = 1) -> "ReplayBuffer":
+    def create(cls, capacity: int, observation_size: int, action_size: int, shards: int = 1) -> "ReplayBuffer":
         """An empty float32 buffer of `capacity` transitions in `shards` equal blocks."""
         if capacity % shards:
             raise ValueError(f"buffer capacity {capacity} is not divisible by {shards} shards")
@@ -92,8 +91,9 @@ class ReplayBuffer:
             raise ValueError(f"batch of {batch_size} is not divisible by {self.shards} shards")
         # One block samples with rng itself: the same draws as before there were shards.
         keys = jax.random.split(rng, self.shards) if self.shards > 1 else rng[None]
-        slots = jax.vmap(lambda key: jax.random.randint(
-            key, (batch_size // self.shards,), 0, self.size))(keys)  # (shards, batch / shards)
+        slots = jax.vmap(lambda key: jax.random.randint(key, (batch_size // self.shards,), 0, self.size))(
+            keys
+        )  # (shards, batch / shards)
 
         def take(stored):
             # Per block (a batched gather), so XLA keeps each device's gather local; one
