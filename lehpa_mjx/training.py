@@ -345,12 +345,15 @@ def _log_chunk(log, scalars, bar, metrics, seconds: float, now: float, envs: int
         row["iteration"] = int(metrics["iteration"][k])
         log.write(row)
         scalars.write("train", row, env_steps, seed=k)
-    bar.set_postfix(
-        ret=f"{_mean_finite(metrics['episode_return']):.3g}",
-        term=f"{_mean_finite(metrics['termination_rate']):.2f}",
-        sps=f"{rate:.0f}",
-        refresh=False,
-    )
+    ret, term = _mean_finite(metrics["episode_return"]), _mean_finite(metrics["termination_rate"])
+    bar.set_postfix(ret=f"{ret:.3g}", term=f"{term:.2f}", sps=f"{rate:.0f}", refresh=False)
+    if bar.disable:  # --no-progress: a plain line per chunk instead ("-" where no episode ended)
+        shown = lambda v, f: format(v, f) if math.isfinite(v) else "-"
+        tqdm.tqdm.write(
+            f"[{now:7.1f} s] env steps {env_steps:>9d}/seed  return {shown(ret, '.2f')}  "
+            f"termination {shown(term, '.2f')}  critic {shown(_mean_finite(metrics['critic_loss']), '.3g')}  "
+            f"{rate:.0f} env steps/s"
+        )
     return env_steps
 
 

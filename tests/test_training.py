@@ -155,7 +155,9 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path, capsys):
     outcome = training.train(NanEnv(), config, run, tmp_path, progress=False)
     # Chunks end at 10 and 20 iterations; the reward is NaN in the third chunk.
     assert outcome.state is None and "non-finite" in outcome.stopped_by
-    assert f"last good checkpoint: {20 * config.num_envs}" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"last good checkpoint: {20 * config.num_envs}" in out
+    assert out.count(" env steps/s") == 2  # without the bar, a line per chunk that finished
     steps = sorted(int(p.name) for p in (tmp_path / "checkpoints").iterdir())
     assert steps == [10 * config.num_envs, 20 * config.num_envs]
     assert int(checkpoint.load(tmp_path, _abstract(NanEnv(), config)).state.iteration[0]) == 20
