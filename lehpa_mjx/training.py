@@ -318,9 +318,16 @@ def _start(programs: Programs, checkpoints, evaluation, resume: bool, resume_ste
     return cli.in_background(programs.init, programs.keys).result(), {}
 
 
+def _refuse_existing_checkpoints(out_dir: pathlib.Path) -> None:
+    """A fresh run never starts over another run's checkpoints."""
+    folder = out_dir / "checkpoints"
+    if folder.is_dir() and any(p.name.isdigit() for p in folder.iterdir()):
+        raise ValueError(f"{out_dir} has checkpoints: resume it or use a fresh directory")
+
+
 def _checkpoint(checkpoints, state, clock: Clock, evaluation, chunks: int, num_envs: int) -> None:
     """A checkpoint of a finite, live state (not one donated to a chunk that Ctrl-C stopped)."""
-    if checkpoints is None or state is None or any(x.is_deleted() for x in jax.tree.leaves(state)):
+    if checkpoints is None or not _live(state):
         return
     if not bool(jax.device_get(jax_util.all_finite((state.learner, state.normalizer)))):
         return
@@ -400,8 +407,8 @@ def train(
         checkpoint_lib.manager(out_dir / "checkpoints", run.max_checkpoints) if run.checkpoint_every_chunks else None
     )
     try:
-        if not resume and checkpoints is not None and checkpoints.latest_step() is not None:
-            raise ValueError(f"{out_dir} has checkpoints: resume it or use a fresh directory")
+        if not resume and checkpoints is not None:
+            _refuse_existing_checkpoints(out_dir)
         clock = Clock()  # from the start: compiles, the baseline and a resume's restore count
         programs = make_programs(env, config, run)
         compiled_chunk = programs.compile_chunk(run.chunk_iterations)
@@ -525,6 +532,8 @@ def run(
     from lehpa_mjx.eval import selection  # the sweep's stack: only where a run evaluates
 
     out_dir = pathlib.Path(out_dir)
+    if not resume:  # before anything is written: a run's config.json stays its own
+        _refuse_existing_checkpoints(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_config(out_dir / "config.json", config, resume)
     if not resume or not (out_dir / "command.txt").exists():

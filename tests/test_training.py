@@ -101,6 +101,17 @@ def test_interrupt_then_resume_continues_exactly(tmp_path, straight_run):
     assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
 
 
+def test_a_fresh_run_never_overwrites_another_run(tmp_path, straight_run):
+    """training.run (make train) refuses a directory with checkpoints before it writes
+    anything, so that run's config.json, which a resume reads, stays as it was."""
+    _, _, straight_dir, _ = straight_run
+    run_dir = shutil.copytree(straight_dir, tmp_path / "run")
+    (run_dir / "config.json").write_text('{"the": "old run"}')
+    with pytest.raises(ValueError, match="has checkpoints: resume it"):
+        training.run(training.TrainConfig(), run_dir, progress=False)
+    assert (run_dir / "config.json").read_text() == '{"the": "old run"}'
+
+
 def _two_checkpoints(straight_dir, tmp_path):
     """A copy of the straight run stopped after its second checkpoint: steps 20 and 40."""
     run_dir = shutil.copytree(straight_dir, tmp_path / "run")
