@@ -240,10 +240,10 @@ class PaperEvaluation:
             self.baseline.set_result(
                 tuple(np.asarray(saved_baseline[k]) for k in ("passive_rms", "oracle_rms", "oracle_terminated"))
             )
-        passive_rms = self.passive_and_oracle()[0]
         for k, saved in enumerate(host.get("selected", [None] * self.seeds)):
             if saved is None or selected_tree is None:
                 continue
+            passive_rms = self.passive_and_oracle()[0]  # at hand where a selection was saved
             ev = evaluation(np.asarray(saved["rms"]), passive_rms, np.asarray(saved["terminated"]))
             self.selected[k] = Snapshot(ev, saved["env_steps"], saved["wall_clock_s"], _seed_slice(selected_tree, k))
         self.first_paper_target = [tuple(t) if t else None for t in host.get("first_paper_target", [None] * self.seeds)]
