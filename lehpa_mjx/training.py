@@ -218,8 +218,7 @@ def make_programs(env, config: td3_lib.TD3Config, run: RunConfig) -> Programs:
     mesh = td3_lib.make_mesh(run.devices)
     learner = td3_lib.make_train(env, config, mesh)
     keys = jax.vmap(jax.random.key)(config.seed + jnp.arange(run.seeds))
-    one = td3_lib.learner.state_sharding(jax.eval_shape(learner.init_fn, jax.random.key(0)), mesh)
-    sharding = jax.tree.map(_seeded, one)
+    sharding = jax.tree.map(_seeded, learner.state_sharding)
     replicated = NamedSharding(mesh, PartitionSpec())
     init = jax.jit(jax.vmap(learner.init_fn), out_shardings=sharding)
     chunk = jax.jit(

@@ -153,6 +153,7 @@ class TD3(NamedTuple):
     train_chunk: Callable  # (TrainState, num_iterations) -> (TrainState, metrics), jitted, donates
     init_fn: Callable  # the same two, not jitted: to vmap over seeds or wrap otherwise
     chunk_fn: Callable
+    state_sharding: TrainState  # the NamedSharding of each leaf of one (unvmapped) TrainState
 
 
 _ACC_KEYS = (
@@ -443,4 +444,5 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         ),
         init_fn=init,
         chunk_fn=train_chunk,
+        state_sharding=sharding,
     )
