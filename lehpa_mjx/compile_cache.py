@@ -5,10 +5,22 @@ sweep from disk instead of compiling them again. The directory is, in order:
 `$LEHPA_COMPILATION_CACHE` ("off" disables the cache), `.jax_cache/` in the repository
 of a source checkout, `~/.cache/lehpa_mjx/jax` otherwise. A cache directory the user
 already gave JAX (`jax_compilation_cache_dir`) is kept.
+
+The cache skips XLA's compile, not JAX's tracing, about 40 % of a cold compile here
+(MJX's kinematics, traced once per call site). So the long programs (the training
+chunk and init, the sweeps) also keep their traced program in `traced/` beside it
+(`compile_traced`: jax.export's serialized StableHLO), keyed by what they were traced
+from: a warm start reads the program in milliseconds, and its compile is a cache hit.
 """
 
+import functools
+import hashlib
+import importlib.metadata
+import logging
 import os
 import pathlib
+import pickle
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 
@@ -35,8 +47,8 @@ def default_dir():
 def enable(directory=None):
     """Points JAX's persistent cache at `directory` (default: `default_dir()`); returns
     the directory in use, or None when disabled."""
-    if jax.config.jax_compilation_cache_dir:
-        return pathlib.Path(jax.config.jax_compilation_cache_dir)
+    if _option("jax_compilation_cache_dir"):
+        return pathlib.Path(_option("jax_compilation_cache_dir"))
     directory = directory or default_dir()
     if directory is None:
         return None
@@ -44,3 +56,130 @@ def enable(directory=None):
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
     return directory
+
+
+# --- traced programs ----------------------------------------------------------------------
+TRACED_SUBDIR = "traced"
+_TRACED_FORMAT = 1  # of the files in traced/; a change makes every old file a miss
+# Everything a traced program can embed, besides its key: the package's code and model files.
+_FINGERPRINTED_SUFFIXES = (".py", ".xml", ".mot", ".csv", ".json")
+_LIBRARIES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax")
+logger = logging.getLogger(__name__)
+
+
+class Traced(NamedTuple):
+    """A program traced (or read back) and lowered for its arguments, not yet compiled."""
+
+    lowered: Any  # jax.stages.Lowered: of fn on the arguments, or of a kept program on their leaves
+    out_tree: Any  # the outputs' treedef where `lowered` takes and gives flat leaves, else None
+    abstract_output: Any  # the outputs' pytree of jax.ShapeDtypeStruct
+
+    def compile(self) -> Callable:
+        """The compiled program, called as the function it was traced from."""
+        compiled = self.lowered.compile()
+        if self.out_tree is None:
+            return compiled
+        return lambda *args: jax.tree.unflatten(self.out_tree, compiled(*jax.tree.leaves(args)))
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """sha256 of the package's source and model files and of the libraries' versions."""
+    digest = hashlib.sha256()
+    for root in (constants.PACKAGE_DIR, constants.MODELS_DIR):
+        for path in sorted(root.rglob("*")):
+            if path.is_file() and path.suffix in _FINGERPRINTED_SUFFIXES and "__pycache__" not in path.parts:
+                digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    digest.update(repr([importlib.metadata.version(name) for name in _LIBRARIES]).encode())
+    return digest.hexdigest()
+
+
+def _option(name: str) -> Any:
+    """A jax config option (typed Any: jax.config's attributes are not declared)."""
+    return getattr(jax.config, name)
+
+
+def traced_dir() -> Optional[pathlib.Path]:
+    """Where traced programs are kept: `traced/` of the compilation cache, None if it is off."""
+    directory = _option("jax_compilation_cache_dir")
+    on = directory and _option("jax_enable_compilation_cache")
+    return pathlib.Path(directory) / TRACED_SUBDIR if on else None
+
+
+def trace(fn, *args, name: str, key: Optional[str], donate: bool = False) -> Traced:
+    """`fn` (a function of pytrees) traced and lowered for `args` (arrays or
+    ShapeDtypeStructs, with their shardings), its traced program read from or kept in
+    `traced_dir()`.
+
+    `key` must name everything the trace depends on besides the package's code, the
+    libraries and the arguments' shapes (configs, model fingerprints). With None, the
+    cache off, or the key-reuse checker on (it checks while tracing), `fn` is traced as
+    usual. `donate`: the arguments' buffers are donated to the call."""
+    leaves, in_tree = jax.tree.flatten(args)
+    directory = traced_dir()
+    if key is None or directory is None or _option("jax_debug_key_reuse"):
+        lowered = jax.jit(fn, donate_argnums=tuple(range(len(args))) if donate else ()).lower(*args)
+        abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), lowered.out_info)
+        return Traced(lowered, None, abstract)
+    path = directory / f"{name}-{_signature_digest(key, leaves, in_tree)}.pkl"
+    kept = _read(path)
+    if kept is None:
+        try:
+            kept = _export(fn, leaves, in_tree)
+        except Exception as err:  # not exportable (a host callback, ...): traced as usual
+            logger.info("%s: not keeping its traced program (%s)", name, err)
+            return trace(fn, *args, name=name, key=None, donate=donate)
+        _write(path, *kept)
+    exported, out_tree = kept
+    try:
+        lowered = jax.jit(exported.call, donate_argnums=tuple(range(len(leaves))) if donate else ()).lower(*leaves)
+    except ValueError as err:  # e.g. exported for several devices, called without their mesh
+        logger.info("%s: tracing it, its kept program does not apply here (%s)", name, err)
+        return trace(fn, *args, name=name, key=None, donate=donate)
+    abstract = jax.tree.unflatten(out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exported.out_avals])
+    return Traced(lowered, out_tree, abstract)
+
+
+def _signature_digest(key: str, leaves, in_tree) -> str:
+    backend = [(d.platform, d.device_kind) for d in jax.devices()]
+    numerics = (_option("jax_default_matmul_precision"), _option("jax_enable_x64"))
+    shapes = [(x.shape, str(x.dtype), repr(getattr(x, "sharding", None))) for x in leaves]
+    text = repr((_TRACED_FORMAT, code_fingerprint(), key, str(in_tree), shapes, backend, numerics))
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _export(fn, leaves, in_tree):
+    """(jax.export.Exported of `fn` on flat leaves, the outputs' treedef)."""
+    out_trees = []
+
+    def flat(*xs):
+        out_leaves, out_tree = jax.tree.flatten(fn(*jax.tree.unflatten(in_tree, xs)))
+        out_trees.append(out_tree)
+        return out_leaves
+
+    exported = jax.export.export(jax.jit(flat))(*leaves)
+    return exported, out_trees[0]
+
+
+def _read(path: pathlib.Path):
+    """(Exported, out treedef) of a kept file, or None (none, or one that cannot be read)."""
+    if not path.is_file():
+        return None
+    try:
+        with path.open("rb") as f:
+            kept = pickle.load(f)
+        return jax.export.deserialize(kept["exported"]), kept["out_tree"]
+    except Exception as err:  # a truncated or foreign file: trace again and replace it
+        logger.warning("ignoring the unreadable traced program %s (%s)", path, err)
+        return None
+
+
+def _write(path: pathlib.Path, exported, out_tree) -> None:
+    """Atomically (a concurrent reader sees the old file or the whole new one)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
+        partial.write_bytes(pickle.dumps({"exported": exported.serialize(), "out_tree": out_tree}))
+        partial.replace(path)
+    except OSError as err:  # a read-only cache: the run goes on, tracing next time too
+        logger.warning("could not keep the traced program %s (%s)", path, err)

@@ -338,6 +338,7 @@ class ExoEnv(brax_base.Env):
         if config.randomization is None and wearer_pool is not None:
             raise ValueError("a wearer_pool needs EnvConfig.randomization (use RandomizationConfig() for the defaults)")
         self.wearer_pool = None
+        self._given_wearer_pool = wearer_pool is not None
         if config.randomization is not None:
             self.wearer_pool = wearer_pool or randomize.WearerPool.draw(
                 config.randomization, self.model.exo_design, self.model.config
@@ -350,6 +351,13 @@ class ExoEnv(brax_base.Env):
         self.filter_alpha = (
             float(1.0 - math.exp(-2.0 * math.pi * config.filter_cutoff_hz * dt)) if config.filter_cutoff_hz > 0 else 1.0
         )
+
+    def program_key(self) -> Optional[str]:
+        """What this env's traced programs depend on besides the code (lehpa_mjx.compile_cache):
+        its config, model and Delta; None where a wearer pool was given (not keyed)."""
+        if self._given_wearer_pool:
+            return None
+        return repr((self.config, self.model.fingerprint(), np.asarray(self.delta).tolist()))
 
     # --- Brax API ---------------------------------------------------------------
     @property

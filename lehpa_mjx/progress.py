@@ -8,10 +8,13 @@ the same operations in the same order as one long scan, so results are unchanged
 
 import sys
 import time
+from typing import Optional
 
 import jax
 import numpy as np
 import tqdm
+
+from lehpa_mjx import compile_cache
 
 
 def bar(total: int, desc: str, unit: str, enabled: bool = True) -> tqdm.tqdm:
@@ -21,12 +24,13 @@ def bar(total: int, desc: str, unit: str, enabled: bool = True) -> tqdm.tqdm:
     )
 
 
-def compile_with_phase_line(fn, *args, what: str, enabled: bool = True):
-    """`jax.jit(fn)` compiled for `args`, announced ("compiling <what>...") and timed."""
+def compile_with_phase_line(fn, *args, what: str, enabled: bool = True, cache_key: Optional[str] = None):
+    """`jax.jit(fn)` compiled for `args`, announced ("compiling <what>...") and timed;
+    `cache_key`: its traced program is kept under that key (compile_cache.trace)."""
     start = time.time()
     if enabled:  # tqdm.write keeps an open bar intact
         tqdm.tqdm.write(f"compiling {what}...", file=sys.stderr)
-    compiled = jax.jit(fn).lower(*args).compile()
+    compiled = compile_cache.trace(fn, *args, name="chunked", key=cache_key).compile()
     if enabled:
         tqdm.tqdm.write(f"compiled {what} in {time.time() - start:.1f} s", file=sys.stderr)
     return compiled
@@ -43,15 +47,17 @@ def run_chunked(
     label: str = "",
     axis: int = 0,
     enabled: bool = True,
+    cache_key: Optional[str] = None,
 ):
     """Calls `advance(state) -> (state, out)` (jittable; `chunk` units each) until
     `total` units are done; returns (final state, the outs joined along `axis` and cut
     to `total`, as host arrays). `what` names it in the phase lines, `label` (default
     `what`) on the bar. The last chunk may run past `total`: its tail is
-    dropped, so `advance` must tolerate the extra units."""
+    dropped, so `advance` must tolerate the extra units. `cache_key`: see
+    compile_with_phase_line."""
     if total < 1 or chunk < 1:
         raise ValueError(f"run_chunked: total={total} and chunk={chunk} must be >= 1")
-    compiled = compile_with_phase_line(advance, state, what=what, enabled=enabled)
+    compiled = compile_with_phase_line(advance, state, what=what, enabled=enabled, cache_key=cache_key)
     outs = []
     with bar(total, label or what, unit, enabled) as progress:
         for done in range(0, total, chunk):

@@ -36,7 +36,7 @@ import numpy as np
 import tqdm
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import cli, config_util, env as env_lib, jax_util, tensorboard_log
+from lehpa_mjx import cli, compile_cache, config_util, env as env_lib, jax_util, tensorboard_log
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import checkpoint as checkpoint_lib
@@ -197,14 +197,27 @@ def load_config(name_or_json: str) -> tuple[str, TrainConfig]:
 class Programs(NamedTuple):
     """The seed-vmapped TD3 programs of one run, compiling in the background."""
 
-    init: Any  # keys (seeds,) -> TrainState with a leading seed axis
-    chunk: Any  # (state, iterations) -> (state, metrics (seeds,)); donates state
+    init: Any  # jit: keys (seeds,) -> TrainState with a leading seed axis
+    chunk: Any  # jit: (state, iterations) -> (state, metrics (seeds,)); donates state
     abstract_state: Any  # shapes and shardings of the seeded state (what orbax restores onto)
     keys: jax.Array  # (seeds,) one key per seed
+    traced_init: compile_cache.Traced  # init traced for `keys`
+    cache_key: Optional[str]  # of the traced programs (compile_cache.trace); None: not kept
+
+    def compile_init(self):
+        """A future of the seeded initial TrainState (compiled and run in the background)."""
+        return cli.in_background(lambda: self.traced_init.compile()(self.keys))
 
     def compile_chunk(self, iterations: int):
-        """A future of the chunk compiled for `iterations` (in the background)."""
-        return cli.in_background(lambda: self.chunk.lower(self.abstract_state, iterations).compile())
+        """A future of the chunk compiled for `iterations`, a function of the state (in the
+        background)."""
+        key = None if self.cache_key is None else f"{self.cache_key} iterations={iterations}"
+
+        def compile_():
+            chunk = lambda state: self.chunk(state, iterations)
+            return compile_cache.trace(chunk, self.abstract_state, name="chunk", key=key, donate=True).compile()
+
+        return cli.in_background(compile_)
 
 
 def _seeded(sharding: NamedSharding) -> NamedSharding:
@@ -214,7 +227,8 @@ def _seeded(sharding: NamedSharding) -> NamedSharding:
 
 def make_programs(env, config: td3_lib.TD3Config, run: RunConfig) -> Programs:
     """jit(vmap(init)) and jit(vmap(chunk)) over the seeds, envs and replay data split over
-    `run.devices` devices (td3.make_train)."""
+    `run.devices` devices (td3.make_train); their traced programs are kept where `env` has
+    a `program_key()` (lehpa_mjx.compile_cache)."""
     mesh = td3_lib.make_mesh(run.devices)
     learner = td3_lib.make_train(env, config, mesh)
     keys = jax.vmap(jax.random.key)(config.seed + jnp.arange(run.seeds))
@@ -228,9 +242,15 @@ def make_programs(env, config: td3_lib.TD3Config, run: RunConfig) -> Programs:
         in_shardings=(sharding,),
         out_shardings=(sharding, replicated),
     )
-    abstract = jax.eval_shape(init, keys)
-    abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, sharding)
-    return Programs(init=init, chunk=chunk, abstract_state=abstract, keys=keys)
+    # Kept traced programs are single-device ones: an exported program of several devices
+    # must be called under their mesh, which this loop does not set up.
+    env_key = env.program_key() if hasattr(env, "program_key") and run.devices == 1 else None
+    cache_key = None if env_key is None else repr((env_key, config, run.seeds))
+    traced_init = compile_cache.trace(init, keys, name="init", key=cache_key)
+    abstract = jax.tree.map(
+        lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), traced_init.abstract_output, sharding
+    )
+    return Programs(init, chunk, abstract, keys, traced_init, cache_key)
 
 
 # --- the host loop ----------------------------------------------------------------------
@@ -314,7 +334,7 @@ def _start(programs: Programs, checkpoints, evaluation, resume: bool, resume_ste
         raise FileNotFoundError("resume_step given, but the run has no checkpoints")
     if resume and evaluation is not None:  # nothing to resume: a fresh start after all
         evaluation.restore({}, None)
-    return cli.in_background(programs.init, programs.keys).result(), {}
+    return programs.compile_init().result(), {}
 
 
 def _refuse_existing_checkpoints(out_dir: pathlib.Path) -> None:

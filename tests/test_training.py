@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import training
+from lehpa_mjx import compile_cache, training
 from lehpa_mjx.td3 import checkpoint, learner
-from test_td3 import ChainEnv, NanEnv  # tests/ is on sys.path (rootdir conftest)
+from test_td3 import ChainEnv, CountingEnv, NanEnv  # tests/ is on sys.path (rootdir conftest)
 
 pytestmark = pytest.mark.usefixtures("no_key_reuse_checks")  # tests/conftest.py: vmapped seeds
 
@@ -99,6 +99,27 @@ def test_interrupt_then_resume_continues_exactly(tmp_path, straight_run):
     rows = _rows(run_dir)
     assert rows == _rows(straight_dir)
     assert [int(r["env_steps"]) for r in rows] == [20, 40, 60]
+
+
+class KeyedCountingEnv(CountingEnv):
+    """A CountingEnv whose traced programs are kept, as ExoEnv's are (compile_cache)."""
+
+    def program_key(self):
+        return "the probe chain env, truncating"
+
+
+def test_a_second_run_reads_its_traced_programs_and_computes_the_same(tmp_path, straight_run, monkeypatch):
+    """The traced init and chunk are kept (compile_cache.trace) and read back by a second
+    run, which traces no env step and ends in the straight run's state and log."""
+    _, config, straight_dir, straight = straight_run
+    monkeypatch.setattr(compile_cache, "traced_dir", lambda: tmp_path / "traced")
+    for name in ("first", "second"):
+        env = KeyedCountingEnv()
+        outcome = training.train(env, config, _run_config(), tmp_path / name, progress=False)
+        _assert_same_state(straight, outcome.state)
+        assert _rows(tmp_path / name) == _rows(straight_dir)
+        assert (env.step_traces > 0) == (name == "first")
+    assert sorted(p.name.split("-")[0] for p in (tmp_path / "traced").iterdir()) == ["chunk", "init"]
 
 
 def test_a_fresh_run_never_overwrites_another_run(tmp_path, straight_run):

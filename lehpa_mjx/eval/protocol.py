@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import env as env_lib, progress as progress_lib
+from lehpa_mjx import compile_cache, env as env_lib, progress as progress_lib
 from lehpa_mjx.sim import constants
 
 # Policy steps per call of the sweep's compiled chunk (1.2 s of walking): the progress
@@ -175,10 +175,14 @@ def run_sweep(
             lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out
         )
 
+    # A policy_fn is any callable, which no key names: only passive/oracle is kept traced.
+    key = None
+    if policy_fn is None and None not in (pd_env.program_key(), passive_env.program_key()):
+        key = repr((pd_env.program_key(), passive_env.program_key(), tuple(speeds_kmh), cycles, warmup_cycles))
     what = f"the sweep ({len(plan.periods)} speeds x {len(names)} controllers, {cycles} cycles each)"
     _, out = progress_lib.run_chunked(
         advance,
-        jax.jit(start)(),
+        compile_cache.trace(start, name="sweep_start", key=key).compile()(),
         plan.n_steps,
         SWEEP_CHUNK_STEPS,
         what=what,
@@ -186,6 +190,7 @@ def run_sweep(
         label="sweep",
         axis=2,
         enabled=progress,
+        cache_key=key,
     )
     rms = _rms_in_window(out.hei_sq_mean, plan.measured)
     terminated = ((out.termination > 0) & plan.alive_window[None]).any(axis=2)

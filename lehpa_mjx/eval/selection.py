@@ -21,7 +21,7 @@ import jax
 import numpy as np
 import tqdm
 
-from lehpa_mjx import cli, export, tensorboard_log, training
+from lehpa_mjx import cli, compile_cache, export, tensorboard_log, training
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.eval import metrics, protocol, report
 from lehpa_mjx.sim import constants
@@ -176,7 +176,11 @@ class PaperEvaluation:
         """Starts the sweep's compile in the background, and the passive/oracle baseline
         but where a resume may bring it (`restore`)."""
         abstract = _policy_params(abstract_state)
-        self.compiled = cli.in_background(lambda: self.sweep.lower(abstract).compile())
+        env_key = self.env.program_key() if self.config.run.devices == 1 else None  # as training's
+        key = None if env_key is None else repr((env_key, self.config.td3, self.seeds, self.cycles))
+        self.compiled = cli.in_background(
+            lambda: compile_cache.trace(self.sweep, abstract, name="policy_sweep", key=key).compile()
+        )
         self.baseline = None if resume else self._start_baseline()
 
     def _start_baseline(self):

@@ -31,6 +31,7 @@ Public entry points: `CoupledModel` (built once), `reset`, `substep`,
 
 import copy
 import dataclasses
+import hashlib
 from typing import Callable, NamedTuple, Optional
 
 import flax.struct
@@ -292,6 +293,18 @@ class CoupledModel:
         for name, value in fields.items():
             setattr(out, name, value)
         return out
+
+    def fingerprint(self) -> str:
+        """sha256 of what the model was built from and of its per-episode fields: the key of
+        its programs' traced-program cache (lehpa_mjx.compile_cache)."""
+        digest = hashlib.sha256(repr((self.wearer, self.exo_design, self.config)).encode())
+        for name in sorted(VARIED_FIELDS):
+            field = getattr(self, name)
+            if isinstance(field, HumanKinematics):  # host arrays, not a pytree
+                field = sorted(vars(field).items())
+            for leaf in jax.tree.leaves(field):
+                digest.update(name.encode() + np.asarray(leaf).tobytes())
+        return digest.hexdigest()
 
     # --- pieces of a substep ---------------------------------------------------
     def exo_kinematics(self, qpos, qvel):

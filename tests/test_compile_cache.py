@@ -1,0 +1,89 @@
+"""lehpa_mjx.compile_cache's traced programs: kept under their key and read back instead
+of tracing, never for a key they were not traced for, and a bad file is traced again."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lehpa_mjx import compile_cache, env as env_lib
+from lehpa_mjx.sim import physics, randomize
+
+
+@pytest.fixture
+def traced_dir(tmp_path, monkeypatch):
+    folder = tmp_path / "traced"
+    monkeypatch.setattr(compile_cache, "traced_dir", lambda: folder)
+    return folder
+
+
+class Counted:
+    """x -> {"y": x * w + 1} with a count of its traces."""
+
+    def __init__(self):
+        self.traces = 0
+
+    def __call__(self, x, w):
+        self.traces += 1
+        return {"y": x * w + 1.0}
+
+
+ARGS = (jnp.arange(3.0), jnp.float32(2.0))
+
+
+def test_a_kept_program_is_read_back_not_traced(traced_dir):
+    fn = Counted()
+    first = compile_cache.trace(fn, *ARGS, name="affine", key="k")
+    assert fn.traces == 1 and [p.name.split("-")[0] for p in traced_dir.iterdir()] == ["affine"]
+    again = compile_cache.trace(fn, *ARGS, name="affine", key="k")
+    assert fn.traces == 1  # read back
+    assert again.abstract_output == {"y": jax.ShapeDtypeStruct((3,), jnp.float32)}
+    np.testing.assert_array_equal(again.compile()(*ARGS)["y"], [1.0, 3.0, 5.0])
+    np.testing.assert_array_equal(first.compile()(*ARGS)["y"], [1.0, 3.0, 5.0])
+    compile_cache.trace(fn, *ARGS, name="affine", key="another config")
+    compile_cache.trace(fn, jnp.arange(4.0), ARGS[1], name="affine", key="k")  # another shape
+    assert fn.traces == 3 and len(list(traced_dir.iterdir())) == 3
+
+
+def test_nothing_kept_without_a_key_or_with_the_key_reuse_checker(traced_dir):
+    fn = Counted()
+    compile_cache.trace(fn, *ARGS, name="affine", key=None)
+    with jax.debug_key_reuse(True):  # it checks while tracing: always trace
+        compile_cache.trace(fn, *ARGS, name="affine", key="k")
+    assert fn.traces == 2 and not traced_dir.exists()
+
+
+def test_an_unreadable_file_is_traced_again_and_replaced(traced_dir, caplog):
+    fn = Counted()
+    compile_cache.trace(fn, *ARGS, name="affine", key="k")
+    (path,) = traced_dir.iterdir()
+    path.write_bytes(path.read_bytes()[:100])  # truncated
+    out = compile_cache.trace(fn, *ARGS, name="affine", key="k").compile()(*ARGS)
+    assert fn.traces == 2 and "ignoring the unreadable traced program" in caplog.text
+    np.testing.assert_array_equal(out["y"], [1.0, 3.0, 5.0])
+    compile_cache.trace(fn, *ARGS, name="affine", key="k")
+    assert fn.traces == 2  # the replacement reads back
+
+
+def test_donated_arguments_are_donated(traced_dir):
+    for _ in range(2):  # traced, then read back
+        x = jnp.arange(3.0) + 0.0
+        out = compile_cache.trace(lambda v: v * 2.0, x, name="double", key="k", donate=True).compile()(x)
+        np.testing.assert_array_equal(out, [0.0, 2.0, 4.0])
+        assert x.is_deleted()
+
+
+def test_env_program_key_names_config_and_model():
+    """Two envs of one config share a key; another config, a varied model or a given
+    wearer pool (host arrays) do not."""
+    config = env_lib.EnvConfig()
+    key = env_lib.ExoEnv(config).program_key()
+    assert key == env_lib.ExoEnv(config).program_key()
+    assert key != env_lib.ExoEnv(env_lib.EnvConfig(horizon_s=4.0)).program_key()
+    model = physics.CoupledModel()
+    varied = model.varied(actuator_strength=np.full(4, 0.9, np.float32))
+    assert env_lib.ExoEnv(config, model).program_key() == key
+    assert env_lib.ExoEnv(config, varied).program_key() != key
+    randomized = env_lib.EnvConfig(randomization=randomize.RandomizationConfig(wearer_pool_size=1))
+    pool = randomize.WearerPool([physics.model_lib.Wearer()])
+    assert env_lib.ExoEnv(randomized, wearer_pool=pool).program_key() is None
