@@ -90,8 +90,15 @@ def code_fingerprint() -> str:
         for path in sorted(root.rglob("*")):
             if path.is_file() and path.suffix in _FINGERPRINTED_SUFFIXES and "__pycache__" not in path.parts:
                 digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
-    digest.update(repr([importlib.metadata.version(name) for name in _LIBRARIES]).encode())
+    digest.update(repr([_version(name) for name in _LIBRARIES]).encode())
     return digest.hexdigest()
+
+
+def _version(distribution: str) -> str:
+    try:
+        return importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:  # e.g. a source build without metadata
+        return "unknown"
 
 
 def _option(name: str) -> Any:
