@@ -9,7 +9,7 @@ already gave JAX (`jax_compilation_cache_dir`) is kept.
 The cache skips XLA's compile, not JAX's tracing, about 40 % of a cold compile here
 (MJX's kinematics, traced once per call site). So the long programs (the training
 chunk and init, the sweeps) also keep their traced program in `traced/` beside it
-(`compile_traced`: jax.export's serialized StableHLO), keyed by what they were traced
+(`trace`: jax.export's serialized StableHLO), keyed by what they were traced
 from: a warm start reads the program in milliseconds, and its compile is a cache hit.
 """
 
@@ -30,6 +30,11 @@ ENV_VAR = "LEHPA_COMPILATION_CACHE"
 # Programs that compile faster than this are not worth a disk entry; the env step,
 # the training chunk and the sweep take seconds to minutes.
 MIN_COMPILE_TIME_S = 0.5
+
+
+def _option(name: str) -> Any:
+    """A jax config option (typed Any: jax.config's attributes are not declared)."""
+    return getattr(jax.config, name)
 
 
 def default_dir():
@@ -99,11 +104,6 @@ def _version(distribution: str) -> str:
         return importlib.metadata.version(distribution)
     except importlib.metadata.PackageNotFoundError:  # e.g. a source build without metadata
         return "unknown"
-
-
-def _option(name: str) -> Any:
-    """A jax config option (typed Any: jax.config's attributes are not declared)."""
-    return getattr(jax.config, name)
 
 
 def traced_dir() -> Optional[pathlib.Path]:
