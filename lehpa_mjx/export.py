@@ -39,6 +39,7 @@ and jax readers and writes experiments/results/export_latency_<cpu>.json.
 """
 
 import argparse
+import contextlib
 import dataclasses
 import datetime
 import json
@@ -48,6 +49,7 @@ import pathlib
 import platform
 import re
 import sys
+import tempfile
 import time
 import warnings
 from typing import Any, Mapping, NamedTuple, Optional, Sequence, Union
@@ -592,12 +594,28 @@ def _first_line(err: BaseException) -> str:
     return (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
 
 
+@contextlib.contextmanager
+def _native_stderr_to(sink):
+    """File descriptor 2 into `sink` (a binary file) for the block: MLIR prints its
+    diagnostics there, past sys.stderr."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    os.dup2(sink.fileno(), 2)
+    try:
+        yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def load_jax(directory, fallback: bool = True) -> JaxPolicy:
     """The policy.jax of an exported directory, its hash checked against policy.json.
 
     jax.export artefacts load on the same or a newer jax, not always on an older one
     (jax 0.11 writes StableHLO 1.18, which jax 0.10 cannot read). Then, with `fallback`,
-    the same policy runs from policy.bin (one line on stderr says so); else PolicyFileError.
+    the same policy runs from policy.bin (one line on stderr says so; MLIR's diagnostics
+    only with --verbose); else PolicyFileError.
     """
     directory = pathlib.Path(directory)
     manifest = policy_numpy.read_manifest(directory)
@@ -612,10 +630,18 @@ def load_jax(directory, fallback: bool = True) -> JaxPolicy:
             f"{manifest['jax_sha256']}"
         )
     device = _device_for(manifest["jax_platforms"])
-    try:
-        exported = jax.export.deserialize(bytearray(path.read_bytes()))
-        exported.mlir_module()  # reads the StableHLO: a newer jax's fails here, not mid-rollout
-    except Exception as err:  # noqa: BLE001 (any reason this jax cannot read it)
+    with tempfile.TemporaryFile() as diagnostics:
+        try:
+            with _native_stderr_to(diagnostics):
+                exported = jax.export.deserialize(bytearray(path.read_bytes()))
+                exported.mlir_module()  # reads the StableHLO: a newer jax's fails here, not mid-rollout
+            err = None
+        except Exception as caught:  # noqa: BLE001 (any reason this jax cannot read it)
+            err = caught
+            diagnostics.seek(0)
+            if cli.verbose_requested():  # MLIR's own lines ("unregistered operation ...")
+                sys.stderr.write(diagnostics.read().decode(errors="replace"))
+    if err is not None:
         message = (
             f"{path} (jax {manifest['versions'].get('jax')}) cannot be read by jax "
             f"{jax.__version__}: {_first_line(err)}"

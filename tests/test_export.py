@@ -372,7 +372,7 @@ def test_rehash_restores_a_legacy_manifest_and_refuses_an_edited_one(exported, t
     ) in capsys.readouterr().err
 
 
-def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capsys):
+def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capfd):
     """experiments/results/best was exported on an H100 with jax 0.11; its policy.jax may be
     unreadable by an older jax (StableHLO 1.18): load_jax then runs policy.bin and says so."""
     best = constants.RESULTS_DIR / "best"
@@ -390,7 +390,9 @@ def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capsys):
     np.testing.assert_allclose(np.asarray(eval_fn(jnp.asarray(obs))), reference, atol=ATOL, rtol=0)
     np.testing.assert_allclose(np.asarray(jax_policy(obs)), reference, atol=ATOL, rtol=0)
     if jax_policy.source.name == "policy.bin":  # this jax could not read policy.jax
-        assert "policy.jax (jax 0.11." in capsys.readouterr().err
+        # One line says so; MLIR's own diagnostics (written to fd 2) only with --verbose.
+        (line,) = capfd.readouterr().err.strip().splitlines()
+        assert "policy.jax (jax 0.11." in line and line.startswith("warning: ")
         with pytest.raises(policy_numpy.PolicyFileError, match="cannot be read by jax"):
             export.load_jax(best, fallback=False)
     else:
