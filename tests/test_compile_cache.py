@@ -87,3 +87,32 @@ def test_env_program_key_names_config_and_model():
     randomized = env_lib.EnvConfig(randomization=randomize.RandomizationConfig(wearer_pool_size=1))
     pool = randomize.WearerPool([physics.model_lib.Wearer()])
     assert env_lib.ExoEnv(randomized, wearer_pool=pool).program_key() is None
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_a_policy_sweep_is_keyed_by_its_export_manifest(monkeypatch):
+    """eval keys a policy's sweep by the hash of its whole manifest; run_sweep keeps a
+    policy's traced sweep only under such a key (no compile here: the first trace stops it)."""
+    from lehpa_mjx.eval import __main__ as eval_cli, protocol
+    from lehpa_mjx.sim import constants
+
+    best = eval_cli.load_policy(str(constants.RESULTS_DIR / "best"))[1]["manifest_sha256"]
+    assert best == eval_cli.load_policy(str(constants.RESULTS_DIR / "best"))[1]["manifest_sha256"]
+    assert best != eval_cli.load_policy(str(constants.RESULTS_DIR / "robust"))[1]["manifest_sha256"]
+    keys = []
+
+    def first_trace(fn, *args, name, key, donate=False):
+        keys.append(key)
+        raise _Stop
+
+    monkeypatch.setattr(compile_cache, "trace", first_trace)
+    policy = lambda obs: jnp.zeros(4)
+    for policy_key in (None, best):
+        with pytest.raises(_Stop):
+            protocol.run_sweep(policy, cycles=1, policy_key=policy_key)
+    with pytest.raises(_Stop):
+        protocol.run_sweep(None, cycles=1)
+    assert keys[0] is None and best in keys[1] and keys[2] is not None and best not in keys[2]

@@ -6,6 +6,8 @@ prints the table.
 """
 
 import argparse
+import hashlib
+import json
 import pathlib
 import sys
 import tempfile
@@ -41,6 +43,9 @@ def load_policy(spec: str):
             fn, manifest = export.load_jnp(tmp)
         kind = "training run"
     identity = {"kind": kind, "path": str(path.resolve()), "sha256": manifest["sha256"]}
+    # The whole manifest (the parameters' hash, layers, normaliser, mirror, scale) names the
+    # policy's traced sweep (protocol.run_sweep's policy_key).
+    identity["manifest_sha256"] = hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
     training = manifest.get("training_config") or {}
     return fn, identity, env_lib.recorded_env_dict(training.get("env", {}))
 
@@ -65,7 +70,14 @@ def main(argv=None):
         policy_fn, identity, env_dict = load_policy(args.policy)
     env_config = env_lib.EnvConfig.from_dict(env_dict)
     start = time.time()
-    result = protocol.run_sweep(policy_fn, env_config, tuple(args.speeds), args.cycles, progress=True)
+    result = protocol.run_sweep(
+        policy_fn,
+        env_config,
+        tuple(args.speeds),
+        args.cycles,
+        progress=True,
+        policy_key=identity.get("manifest_sha256"),
+    )
     elapsed = time.time() - start
 
     under_test = {"passive": 0, "oracle": 1}.get(args.policy, 2)

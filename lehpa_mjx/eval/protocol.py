@@ -141,9 +141,12 @@ def run_sweep(
     warmup_cycles: int = 1,
     model=None,
     progress: bool = False,
+    policy_key: Optional[str] = None,
 ) -> SweepResult:
     """Passive, oracle and (if given) `policy_fn(obs (n_obs,)) -> action (4,)` at each speed;
-    `progress`: a compile line and a bar over the policy steps (on stderr)."""
+    `progress`: a compile line and a bar over the policy steps (on stderr); `policy_key`:
+    names policy_fn and all it closes over (an export manifest's hash), so that the sweep's
+    traced program is kept (lehpa_mjx.compile_cache) as passive/oracle's is."""
     pd_env = _pd_env(env_config, model, record_substep_hei=True)
     passive_env = env_lib.ExoEnv(_sweep_config(env_config, "passive", True), pd_env.model)
     plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
@@ -175,10 +178,13 @@ def run_sweep(
             lambda a, b: jnp.concatenate([a[None], b]), passive_out, pd_out
         )
 
-    # A policy_fn is any callable, which no key names: only passive/oracle is kept traced.
+    # A policy_fn is any callable: its sweep is kept traced only under the caller's policy_key.
     key = None
-    if policy_fn is None and None not in (pd_env.program_key(), passive_env.program_key()):
-        key = repr((pd_env.program_key(), passive_env.program_key(), tuple(speeds_kmh), cycles, warmup_cycles))
+    keyed_policy = policy_fn is None or policy_key is not None
+    if keyed_policy and None not in (pd_env.program_key(), passive_env.program_key()):
+        key = repr(
+            (pd_env.program_key(), passive_env.program_key(), tuple(speeds_kmh), cycles, warmup_cycles, policy_key)
+        )
     what = f"the sweep ({len(plan.periods)} speeds x {len(names)} controllers, {cycles} cycles each)"
     _, out = progress_lib.run_chunked(
         advance,
