@@ -9,6 +9,10 @@ import pytest
 from lehpa_mjx import compile_cache, env as env_lib
 from lehpa_mjx.sim import physics, randomize
 
+# test_physics and test_validate turn the checker on globally when imported, and with it
+# on nothing is kept (compile_cache.trace): these tests start from the default, off.
+pytestmark = pytest.mark.usefixtures("no_key_reuse_checks")
+
 
 @pytest.fixture
 def traced_dir(tmp_path, monkeypatch):
