@@ -197,11 +197,10 @@ def load_config(name_or_json: str) -> tuple[str, TrainConfig]:
 class Programs(NamedTuple):
     """The seed-vmapped TD3 programs of one run, compiling in the background."""
 
-    init: Any  # jit: keys (seeds,) -> TrainState with a leading seed axis
     chunk: Any  # jit: (state, iterations) -> (state, metrics (seeds,)); donates state
     abstract_state: Any  # shapes and shardings of the seeded state (what orbax restores onto)
     keys: jax.Array  # (seeds,) one key per seed
-    traced_init: compile_cache.Traced  # init traced for `keys`
+    traced_init: compile_cache.Traced  # jit(vmap(init)) traced for `keys`: -> seeded TrainState
     cache_key: Optional[str]  # of the traced programs (compile_cache.trace); None: not kept
 
     def compile_init(self):
@@ -250,7 +249,7 @@ def make_programs(env, config: td3_lib.TD3Config, run: RunConfig) -> Programs:
     abstract = jax.tree.map(
         lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), traced_init.abstract_output, sharding
     )
-    return Programs(init, chunk, abstract, keys, traced_init, cache_key)
+    return Programs(chunk, abstract, keys, traced_init, cache_key)
 
 
 # --- the host loop ----------------------------------------------------------------------

@@ -180,11 +180,9 @@ def run_sweep(
 
     # A policy_fn is any callable: its sweep is kept traced only under the caller's policy_key.
     key = None
-    keyed_policy = policy_fn is None or policy_key is not None
-    if keyed_policy and None not in (pd_env.program_key(), passive_env.program_key()):
-        key = repr(
-            (pd_env.program_key(), passive_env.program_key(), tuple(speeds_kmh), cycles, warmup_cycles, policy_key)
-        )
+    env_keys = (pd_env.program_key(), passive_env.program_key())
+    if (policy_fn is None or policy_key is not None) and None not in env_keys:
+        key = repr((*env_keys, tuple(speeds_kmh), cycles, warmup_cycles, policy_key))
     what = f"the sweep ({len(plan.periods)} speeds x {len(names)} controllers, {cycles} cycles each)"
     _, out = progress_lib.run_chunked(
         advance,
