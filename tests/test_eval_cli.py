@@ -9,6 +9,7 @@ from lehpa_mjx import cli
 from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.eval import protocol
+import test_eval_metrics  # tests/ is on sys.path (rootdir conftest)
 
 
 @pytest.fixture(scope="module")
@@ -20,16 +21,7 @@ def oracle_report(tmp_path_factory):
 
 def test_report_has_every_key_and_figure(oracle_report):
     out, report = oracle_report
-    for key in (
-        "global_ratio",
-        "global_ratio_both_legs",
-        "speeds_kmh",
-        "terminated",
-        "policy",
-        "config",
-        "components",
-        "oracle_global_ratio",
-    ):
+    for key in (*test_eval_metrics.REPORT_KEYS, "oracle_global_ratio"):  # summarise's, and the CLI's
         assert key in report
     assert report["speeds_kmh"] == list(constants.EVAL_SPEEDS_KMH)
     for name in constants.HEI_COMPONENTS:
