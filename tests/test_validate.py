@@ -90,10 +90,11 @@ def test_ground_reaction_force_against_subject01(model, natural):
 
 
 def test_halving_dt_changes_little(model):
-    """2 kHz against 4 kHz at one speed: HEI RMS within 2 %, HEI maxima and the GRF
-    peaks within 5 %."""
+    """2 kHz against 4 kHz at the fastest sweep speed (the worst): HEI RMS within 2 %,
+    HEI maxima and the GRF peaks within 5 % (backward-Euler dampers, damper_theta = 1,
+    moved the shank's axial F_t RMS by 2.1 % here)."""
     fine = physics.CoupledModel(config=physics.PhysicsConfig(dt_s=model.dt / 2))
-    period = constants.period_from_speed_kmh(4.2)
+    period = constants.period_from_speed_kmh(max(constants.EVAL_SPEEDS_KMH))
     rows = [
         validate.substep_signals(m, validate.passive_substeps(m, [period], 2), [period], 2)[0] for m in (model, fine)
     ]
@@ -101,6 +102,11 @@ def test_halving_dt_changes_little(model):
     assert max(abs(v) for v in table["hei_rms_change"].values()) < validate.BOUNDS["dt_rms_change"]
     assert max(abs(v) for v in table["hei_max_change"].values()) < validate.BOUNDS["dt_max_change"]
     assert max(abs(v) for v in table["grf_peak_change"]) < validate.BOUNDS["dt_grf_peak_change"]
+
+
+def test_damper_theta_is_validated():
+    with pytest.raises(ValueError, match="damper_theta"):
+        physics.PhysicsConfig(damper_theta=0.4)
 
 
 def test_time_is_counted_not_summed(model):

@@ -21,9 +21,12 @@ The force laws themselves are small pure functions: `hei.py` (the straps) and
 `contact.py` (ground and knee stop); this module gathers the points, Jacobians and
 parameters they act on.
 Integration: semi-implicit Euler with the velocity terms of every damper (HEI,
-ground, knee stop) taken implicitly, (M + dt D) dv = dt f (D = sum J' C J), so
-that no damper can go unstable at 2 kHz; the reported forces are the ones that
-acted (f - C J dv), equal and opposite between the pair.
+ground, knee stop) taken implicitly, (M + theta dt D) dv = dt f (D = sum J' C J),
+so that no damper can go unstable at 2 kHz. theta = 1/2 (trapezoidal) centres the
+dampers at the substep's start, where the positions and the human's velocity are
+taken: second order in the dampers, A-stable (`PhysicsConfig.damper_theta`). The
+reported forces are the ones that acted (f - theta C J dv), equal and opposite
+between the pair.
 
 Public entry points: `CoupledModel` (built once), `reset`, `substep`,
 `hei_components`, `hei_and_back_gap`, `exo_joint_state`, `simulate`.
@@ -80,6 +83,10 @@ class PhysicsConfig:
     friction_damping_ns_per_m: float = constants.GROUND_DAMPING_NS_PER_M
     gait_harmonics: int = gait.DEFAULT_HARMONICS
     dt_s: float = constants.PHYSICS_DT_S  # physics time step (validation halves it)
+    # Weight of the end-of-substep velocity in every damper: 1/2 trapezoidal (the relative
+    # velocity at the substep's start, like the positions and the human's velocity), 1
+    # backward Euler (first order, numerically damped).
+    damper_theta: float = 0.5
 
     def __post_init__(self):
         if self.contact not in CONTACT_MODES:
@@ -88,6 +95,8 @@ class PhysicsConfig:
             raise ValueError("friction stiffness must be > 0 and damping >= 0")
         if not 0 < self.dt_s <= 0.002:
             raise ValueError(f"PhysicsConfig.dt_s={self.dt_s}: choose a step in (0, 2 ms]")
+        if not 0.5 <= self.damper_theta <= 1:  # below 1/2 a stiff damper is unstable
+            raise ValueError(f"PhysicsConfig.damper_theta={self.damper_theta}: choose a value in [0.5, 1]")
 
 
 @flax.struct.dataclass
@@ -325,8 +334,9 @@ class CoupledModel:
         return d, points, jacp
 
     def exo_acceleration(self, d, qfrc, damping):
-        """qacc with the dampers implicit: (M + dt D) qacc = qfrc - bias, M and bias from MuJoCo."""
-        mass_matrix = mjx.full_m(self.mjx_exo, d) + self.dt * damping
+        """qacc with the dampers implicit: (M + theta dt D) qacc = qfrc - bias, M and bias
+        from MuJoCo, theta = config.damper_theta."""
+        mass_matrix = mjx.full_m(self.mjx_exo, d) + self.config.damper_theta * self.dt * damping
         return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(mass_matrix), qfrc - d.qfrc_bias)
 
     def exo_integrate(self, d, qpos, qvel, qfrc, damping=None):
@@ -438,10 +448,10 @@ class CoupledModel:
         n_hei = self.n_hei
         if self.config.contact == "penalty":
             exo_qpos, exo_qvel, qacc = self.exo_integrate(d, state.exo_qpos, state.exo_qvel, qfrc, it.damping)
-            dv = self.dt * qacc
+            damper_dv = self.config.damper_theta * self.dt * qacc  # the dampers' velocity change
             # The forces that acted: the implicit dampers' share of the velocity change removed.
-            point_force = it.point_force - it.point_damping * jnp.einsum("pvk,v->pk", it.point_jac, dv)
-            joint_force = it.joint_force - it.joint_damping * dv
+            point_force = it.point_force - it.point_damping * jnp.einsum("pvk,v->pk", it.point_jac, damper_dv)
+            joint_force = it.joint_force - it.joint_damping * damper_dv
             normal, friction = point_force[n_hei:, 1], point_force[n_hei:, 0]
         else:
             dn = self.mjx_data0.replace(qpos=state.exo_qpos, qvel=state.exo_qvel, qfrc_applied=qfrc)
