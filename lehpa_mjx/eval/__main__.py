@@ -6,8 +6,6 @@ prints the table.
 """
 
 import argparse
-import hashlib
-import json
 import pathlib
 import sys
 import tempfile
@@ -44,8 +42,8 @@ def load_policy(spec: str):
         kind = "training run"
     identity = {"kind": kind, "path": str(path.resolve()), "sha256": manifest["sha256"]}
     # The whole manifest (the parameters' hash, layers, normaliser, mirror, scale) names the
-    # policy's traced sweep (protocol.run_sweep's policy_key).
-    identity["manifest_sha256"] = hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
+    # policy's traced sweep (protocol.run_sweep's policy_key), hashed as its fields are.
+    identity["manifest_sha256"] = policy_numpy.field_sha256(manifest)
     training = manifest.get("training_config") or {}
     return fn, identity, env_lib.recorded_env_dict(training.get("env", {}))
 
