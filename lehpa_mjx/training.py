@@ -16,7 +16,8 @@ Writes into out_dir: config.json, command.txt, log.csv (per chunk and seed: wall
 env steps, training metrics; a mean over no finished episode is left empty) and its
 TensorBoard events, curve.csv and curve.png (every evaluation), checkpoints/<env
 steps>/, seed<k>/ (each seed's selected policy, exported), policy.bin/json/jax (the
-best seed's), report.json, table.md and figures (its evaluation), summary.json.
+best seed's), report.json, table.md and figures (its evaluation), summary.json,
+timeline.json (lehpa_mjx.timeline).
 Ctrl-C during training saves a checkpoint (where they are on), evaluates and exports
 what there is; during the first compile it stops at once with nothing to save.
 """
@@ -36,7 +37,15 @@ import numpy as np
 import tqdm
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import cli, compile_cache, config_util, env as env_lib, jax_util, tensorboard_log
+from lehpa_mjx import (
+    cli,
+    compile_cache,
+    config_util,
+    env as env_lib,
+    jax_util,
+    tensorboard_log,
+    timeline as timeline_lib,
+)
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import checkpoint as checkpoint_lib
@@ -304,6 +313,7 @@ class Outcome(NamedTuple):
     wall_clock_s: float  # of the whole run, earlier sessions of a resumed one included
     env_steps: int  # per seed
     final_evaluations: Optional[list]  # the evaluation of `state`, if the run has an evaluation
+    timeline: timeline_lib.Timeline  # when each stage happened (lehpa_mjx.timeline)
 
 
 class Clock:
@@ -316,7 +326,7 @@ class Clock:
         return self.before_s + time.perf_counter() - self.start
 
 
-def _start(programs: Programs, checkpoints, evaluation, resume: bool, resume_step: Optional[int]):
+def _start(programs: Programs, checkpoints, evaluation, resume: bool, resume_step: Optional[int], timeline):
     """(state, host dict) of a fresh run, or of the checkpoint a resume continues from."""
     if resume and checkpoints is not None and (checkpoints.latest_step() is not None or resume_step is not None):
         abstract_selected = evaluation.abstract_selected(programs.abstract_state) if evaluation else None
@@ -333,7 +343,9 @@ def _start(programs: Programs, checkpoints, evaluation, resume: bool, resume_ste
         raise FileNotFoundError("resume_step given, but the run has no checkpoints")
     if resume and evaluation is not None:  # nothing to resume: a fresh start after all
         evaluation.restore({}, None)
-    return programs.compile_init().result(), {}
+    initial = programs.compile_init()
+    timeline.mark_when_done(initial, "init compiled and run")
+    return initial.result(), {}
 
 
 def _refuse_existing_checkpoints(out_dir: pathlib.Path) -> None:
@@ -415,10 +427,12 @@ def train(
     resume_step: Optional[int] = None,
     progress: bool = True,
     on_chunk=None,
+    timeline: Optional[timeline_lib.Timeline] = None,
 ) -> Outcome:
     """The host loop (module docstring) for any Brax-API env. `evaluation`: the periodic
     evaluation (lehpa_mjx.eval.selection.PaperEvaluation) or None; `on_chunk(env_steps)`
-    after each chunk's log row (tests use it to interrupt)."""
+    after each chunk's log row (tests use it to interrupt); `timeline` receives the stages'
+    times (a new one by default; Outcome.timeline)."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     checkpoints = (
@@ -428,20 +442,35 @@ def train(
         if not resume and checkpoints is not None:
             _refuse_existing_checkpoints(out_dir)
         clock = Clock()  # from the start: compiles, the baseline and a resume's restore count
+        timeline = timeline or timeline_lib.Timeline()
+        timeline.mark("run clock started")
         programs = make_programs(env, config, run)
         compiled_chunk = programs.compile_chunk(run.chunk_iterations)
+        timeline.mark_when_done(compiled_chunk, "training chunk compiled")
         if evaluation is not None:
-            evaluation.compile(programs.abstract_state, resume)
+            for what, future in evaluation.compile(programs.abstract_state, resume).items():
+                timeline.mark_when_done(future, what)
         print(
             "compiling the training step"
             + (", the evaluation sweep and the passive/oracle sweep" if evaluation else "")
             + "...",
             flush=True,
         )
-        state, host = _start(programs, checkpoints, evaluation, resume, resume_step)
+        state, host = _start(programs, checkpoints, evaluation, resume, resume_step, timeline)
         clock.before_s = host.get("wall_clock_s", 0.0)
         return _loop(
-            compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress, on_chunk
+            compiled_chunk,
+            state,
+            host,
+            clock,
+            config,
+            run,
+            out_dir,
+            checkpoints,
+            evaluation,
+            progress,
+            on_chunk,
+            timeline,
         )
     finally:
         if checkpoints is not None:
@@ -456,17 +485,24 @@ class _Session:
     chunks: int  # chunks of the whole run, resumed or not (the checkpoint cadence)
     env_steps: int  # per seed
     trained: bool  # a chunk has run (or the run resumed): Ctrl-C now saves and evaluates
+    timeline: timeline_lib.Timeline
 
 
 def _live(state) -> bool:
     return state is not None and not any(x.is_deleted() for x in jax.tree.leaves(state))
 
 
-def _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress, on_chunk):
+def _loop(
+    compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress, on_chunk, timeline
+):
     """The chunks, then the final evaluation and checkpoint; returns the Outcome."""
     iteration = int(np.asarray(state.iteration)[0])
     session = _Session(
-        state, host.get("chunks", iteration // run.chunk_iterations), iteration * config.num_envs, trained=bool(host)
+        state,
+        host.get("chunks", iteration // run.chunk_iterations),
+        iteration * config.num_envs,
+        trained=bool(host),
+        timeline=timeline,
     )
     kept = session.env_steps if host else None  # a resume keeps the log up to its checkpoint
     # One TensorBoard writer for the log and the curve: two in one folder may pick the same
@@ -495,12 +531,17 @@ def _loop(compiled_chunk, state, host, clock, config, run, out_dir, checkpoints,
     if final is not None and evaluation is not None:
         try:
             final_evaluations = evaluation.evaluate(final, session.env_steps)
+            _mark_evaluation(timeline, "final evaluation", session.env_steps, final_evaluations)
         except KeyboardInterrupt:
             stopped_by = "interrupted (Ctrl-C)"
     scalars.close()
     if stopped_by == "budget":
         save()  # after the final evaluation, so that its selection is in the checkpoint
-    return Outcome(final, stopped_by, clock(), session.env_steps, final_evaluations)
+    return Outcome(final, stopped_by, clock(), session.env_steps, final_evaluations, timeline)
+
+
+def _mark_evaluation(timeline, what: str, env_steps: int, evals) -> None:
+    timeline.mark(what, env_steps=env_steps, global_ratio=[round(float(e.global_ratio), 4) for e in evals])
 
 
 def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation, checkpoints, on_chunk) -> str:
@@ -510,6 +551,8 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
         t0 = time.perf_counter()
         session.state, metrics = compiled_chunk.result()(session.state)
         metrics = jax.device_get(metrics)
+        if not session.trained:
+            session.timeline.mark("first training chunk done", env_steps=int(metrics["iteration"][0]) * config.num_envs)
         session.trained = True
         if np.any(metrics["nonfinite"]):
             last = checkpoints.latest_step() if checkpoints is not None else None
@@ -528,7 +571,8 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
         if on_chunk is not None:
             on_chunk(session.env_steps)
         if evaluation is not None and evaluation.due(session.chunks, clock(), run):
-            evaluation.evaluate(session.state, session.env_steps)
+            evals = evaluation.evaluate(session.state, session.env_steps)
+            _mark_evaluation(session.timeline, "evaluation", session.env_steps, evals)
         if run.checkpoint_every_chunks and session.chunks % run.checkpoint_every_chunks == 0:
             save()
     return "budget"
@@ -568,7 +612,10 @@ def run(
         resume_step=resume_step,
         progress=progress,
     )
-    return evaluation.finish(out_dir, outcome)
+    summary = evaluation.finish(out_dir, outcome)
+    outcome.timeline.mark("results written")
+    outcome.timeline.write(out_dir / "timeline.json")
+    return summary
 
 
 def _write_config(path: pathlib.Path, config: TrainConfig, resume: bool) -> None:

@@ -132,6 +132,28 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
     assert top.manifest["training_config"]["env"]["reward_hei"] == "rms"
     assert (tmp_path / "curve.png").stat().st_size > 0
 
+    # The timeline: every stage once, in the order the run goes through them, its times
+    # from the process start (before the run's clock, which curve.csv counts from).
+    events = json.loads((tmp_path / "timeline.json").read_text())["events"]
+    names = [e["event"] for e in events]
+    assert names[0] == "run clock started" and names[-1] == "results written"
+    for stage in (
+        "training chunk compiled",
+        "init compiled and run",
+        "evaluation sweep compiled",
+        "passive/oracle sweep compiled and run",
+        "first training chunk done",
+        "final evaluation",
+    ):
+        assert names.count(stage) == 1, stage
+    first_chunk = names.index("first training chunk done")
+    assert first_chunk > names.index("training chunk compiled") and first_chunk > names.index("init compiled and run")
+    times = [e["s"] for e in events]
+    assert times == sorted(times) and times[0] > 0
+    periodic = [e for e in events if e["event"] == "evaluation"]
+    assert [e["env_steps"] for e in periodic] == [16, 32]
+    assert periodic[-1]["global_ratio"] == pytest.approx([float(r["global_ratio"]) for r in curve[2:4]], abs=1e-4)
+
 
 def test_the_selection_survives_a_checkpoint(tmp_path):
     """What a checkpoint keeps of the evaluation (host JSON and the selected parameters)

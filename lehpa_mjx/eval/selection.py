@@ -172,9 +172,9 @@ class PaperEvaluation:
         self.baseline: Optional[concurrent.futures.Future] = None
 
     # --- lehpa_mjx.training's hooks ---------------------------------------------------
-    def compile(self, abstract_state, resume: bool) -> None:
+    def compile(self, abstract_state, resume: bool) -> dict[str, concurrent.futures.Future]:
         """Starts the sweep's compile in the background, and the passive/oracle baseline
-        but where a resume may bring it (`restore`)."""
+        but where a resume may bring it (`restore`); returns the futures by what they do."""
         abstract = _policy_params(abstract_state)
         env_key = self.env.program_key() if self.config.run.devices == 1 else None  # as training's
         key = None if env_key is None else repr((env_key, self.config.td3, self.seeds, self.cycles))
@@ -182,6 +182,10 @@ class PaperEvaluation:
             lambda: compile_cache.trace(self.sweep, abstract, name="policy_sweep", key=key).compile()
         )
         self.baseline = None if resume else self._start_baseline()
+        started = {"evaluation sweep compiled": self.compiled}
+        if self.baseline is not None:
+            started["passive/oracle sweep compiled and run"] = self.baseline
+        return started
 
     def _start_baseline(self):
         """A future of (passive RMS, oracle RMS, oracle terminated), numpy."""
