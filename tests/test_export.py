@@ -373,13 +373,14 @@ def test_rehash_restores_a_legacy_manifest_and_refuses_an_edited_one(exported, t
 
 
 def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capfd):
-    """experiments/results/best was exported on an H100 with jax 0.11; its policy.jax may be
-    unreadable by an older jax (StableHLO 1.18): load_jax then runs policy.bin and says so."""
+    """experiments/results/best was exported on the GPU machine with jax 0.11; its policy.jax
+    may be unreadable by an older jax (StableHLO 1.18): load_jax then runs policy.bin and
+    says so."""
     best = constants.RESULTS_DIR / "best"
     manifest = policy_numpy.read_manifest(best)
     assert manifest["versions"]["jax"].startswith("0.11.")
-    for name in ("best_cpu", "paper"):  # every committed export carries the field hashes
-        assert policy_numpy.read_manifest(constants.RESULTS_DIR / name)["format_version"] == 2
+    for name in ("best_cpu", "paper"):  # every committed export carries the field hashes (format 2 on)
+        assert policy_numpy.read_manifest(constants.RESULTS_DIR / name)["format_version"] >= 2
     eval_fn, identity, _ = eval_cli.load_policy(str(best))
     assert identity["sha256"] == manifest["sha256"]
     flat = export.load_flat(best)
