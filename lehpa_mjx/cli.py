@@ -5,10 +5,14 @@ code 2 (argparse's code for a bad command line); `--verbose` (or the environment
 variable LEHPA_VERBOSE) prints the traceback first and lets the libraries' banners and
 warnings through (see lehpa_mjx/__init__.py). Any other exception is a bug and keeps its
 traceback. Imported by lehpa_mjx/__init__.py before jax, so it imports nothing heavy.
+An error while work started by `in_background` (an XLA compile) still runs ends the
+process at once, after its message: the interpreter's normal shutdown would tear down
+a thread inside XLA, which can crash it (a segmentation fault after the traceback).
 """
 
 import os
 import sys
+import threading
 import traceback
 from typing import Callable, Optional, Sequence
 
@@ -41,14 +45,37 @@ def run(main_fn: Callable[[Optional[Sequence[str]]], Optional[int]], argv: Optio
     SystemExit and KeyboardInterrupt pass through untouched (argparse's errors; the
     commands that handle Ctrl-C themselves exit 130).
     """
+    earlier = set(_BACKGROUND)  # work of an earlier call in this process is not this one's
     try:
         code = main_fn(argv)
     except INPUT_ERRORS as err:
         if verbose_requested(argv):
             traceback.print_exc()
         print(f"error: {str(err) or type(err).__name__}", file=sys.stderr)
+        _exit_now_if_running_in_background(INPUT_ERROR_EXIT_CODE, earlier)
         return INPUT_ERROR_EXIT_CODE
+    except Exception:
+        if not _started_since(earlier):
+            raise
+        traceback.print_exc()
+        _exit_now_if_running_in_background(1, earlier)
+        raise
     return 0 if code is None else code
+
+
+_BACKGROUND: set = set()  # the threads of in_background still running
+
+
+def _started_since(earlier: set) -> bool:
+    return any(t.is_alive() for t in set(_BACKGROUND) - earlier)
+
+
+def _exit_now_if_running_in_background(code: int, earlier: set) -> None:
+    if _started_since(earlier):
+        print("(exiting without waiting for the compiles still running in the background)", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 def in_background(fn, *args, **kwargs):
@@ -59,7 +86,6 @@ def in_background(fn, *args, **kwargs):
     so several compile side by side). A pool's worker would be joined at exit.
     """
     import concurrent.futures
-    import threading
 
     future: concurrent.futures.Future = concurrent.futures.Future()
 
@@ -68,8 +94,12 @@ def in_background(fn, *args, **kwargs):
             future.set_result(fn(*args, **kwargs))
         except BaseException as err:  # handed to whoever waits on the result
             future.set_exception(err)
+        finally:
+            _BACKGROUND.discard(threading.current_thread())
 
-    threading.Thread(target=work, daemon=True).start()
+    thread = threading.Thread(target=work, daemon=True)
+    _BACKGROUND.add(thread)
+    thread.start()
     return future
 
 

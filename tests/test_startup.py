@@ -159,3 +159,42 @@ def test_ctrl_c_while_compiling_exits_at_once(tmp_path):
     assert time.perf_counter() - sent < 15
     assert proc.returncode == 130, err
     assert "nothing to save" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "error, code, says", [("RuntimeError('a bug')", 1, "RuntimeError: a bug"), ("ValueError('bad')", 2, "error: bad")]
+)
+def test_an_error_while_compiling_in_the_background_exits_at_once(tmp_path, error, code, says):
+    """An exception while a background compile runs ends the process with its message and
+    exit code, without the interpreter's shutdown (which can crash inside XLA: the GPU
+    run of 2026-12-15 that lacked tensorboardX ended in a segmentation fault)."""
+    script = (
+        "import sys, time\n"
+        "from lehpa_mjx import cli\n"
+        "def main(argv):\n"
+        "    cli.in_background(time.sleep, 60)\n"
+        f"    raise {error}\n"
+        "sys.exit(cli.run(main))\n"
+    )
+    out = _python(["-c", script], tmp_path)
+    assert out.returncode == code, out.stderr
+    assert says in out.stderr and "exiting without waiting for the compiles" in out.stderr
+
+
+def test_an_input_error_in_process_ignores_earlier_background_work():
+    """cli.run in a process where an earlier call's background work still runs (a test
+    session): an input error returns its exit code and the process goes on."""
+    import threading
+
+    from lehpa_mjx import cli
+
+    release = threading.Event()
+    cli.in_background(release.wait, 60)
+
+    def bad_input(argv):
+        raise FileNotFoundError("no such policy")
+
+    try:
+        assert cli.run(bad_input, []) == cli.INPUT_ERROR_EXIT_CODE
+    finally:
+        release.set()
