@@ -448,7 +448,7 @@ def train(
         compiled_chunk = programs.compile_chunk(run.chunk_iterations)
         timeline.mark_when_done(compiled_chunk, "training chunk compiled")
         if evaluation is not None:
-            for what, future in evaluation.compile(programs.abstract_state, resume).items():
+            for what, future in evaluation.compile(programs.abstract_state, resume, after=compiled_chunk).items():
                 timeline.mark_when_done(future, what)
         print(
             "compiling the training step"

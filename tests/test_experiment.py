@@ -5,12 +5,13 @@ end to end (the loop's resume: test_training.py)."""
 import concurrent.futures
 import csv
 import json
+import math
 import types
 
 import numpy as np
 import pytest
 
-from lehpa_mjx import env as env_lib, policy_numpy, tensorboard_log, training
+from lehpa_mjx import cli, env as env_lib, policy_numpy, tensorboard_log, training
 from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
@@ -218,3 +219,31 @@ def test_scalar_log_keeps_curves_only(tmp_path):
         "eval/eval_return": [(128, 100.0)],
         "eval/lambda_star": [(128, 0.5)],
     }
+
+
+def test_time_based_evaluations_wait_for_the_sweep_and_chunk_based_ones_do_not():
+    """With eval_every_s, training goes on while the sweep (or the baseline) compiles and
+    the first evaluation comes once both are ready; eval_every_chunks keeps its steps."""
+    by_time = types.SimpleNamespace(eval_every_chunks=0, eval_every_s=10.0)
+    by_chunks = types.SimpleNamespace(eval_every_chunks=2, eval_every_s=0.0)
+    compiled, baseline = concurrent.futures.Future(), concurrent.futures.Future()
+    evaluation = types.SimpleNamespace(last_wall=-math.inf, compiled=compiled, baseline=baseline)
+    evaluation._ready = lambda: selection.PaperEvaluation._ready(evaluation)
+    due = lambda chunks, wall, run: selection.PaperEvaluation.due(evaluation, chunks, wall, run)
+    compiled.set_result("sweep")
+    assert not due(1, 50.0, by_time)  # the baseline is still running
+    assert due(2, 50.0, by_chunks) and not due(1, 50.0, by_chunks)
+    baseline.set_result("baseline")
+    assert due(1, 50.0, by_time)
+    evaluation.last_wall = 45.0
+    assert not due(1, 50.0, by_time) and due(1, 55.0, by_time)
+
+
+def test_the_sweeps_compile_after_the_training_chunk():
+    chunk_compiled = concurrent.futures.Future()
+    started = []
+    sweep = cli.in_background(selection._after(chunk_compiled, lambda: started.append("sweep") or "compiled"))
+    assert not sweep.done() and not concurrent.futures.wait([sweep], timeout=0.3).done
+    assert started == []
+    chunk_compiled.set_exception(RuntimeError("the chunk failed"))  # its waiter reports it; the sweep goes on
+    assert sweep.result(timeout=10) == "compiled" and started == ["sweep"]

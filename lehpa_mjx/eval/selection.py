@@ -148,6 +148,17 @@ def _policy_params(state) -> dict:
     return {"actor": state.learner.actor_params, "normalizer": state.normalizer}
 
 
+def _after(first: Optional[concurrent.futures.Future], fn):
+    """fn, run once `first` (if any) is done, whatever its outcome (its own waiter sees it)."""
+
+    def run():
+        if first is not None:
+            concurrent.futures.wait([first])
+        return fn()
+
+    return run
+
+
 class PaperEvaluation:
     """The periodic sweep of every seed of a run, with its selection (module docstring)."""
 
@@ -170,31 +181,35 @@ class PaperEvaluation:
         self.last_wall = -math.inf
         self.curve: Optional[training.CsvLog] = None
         self.baseline: Optional[concurrent.futures.Future] = None
+        self.compiled: Optional[concurrent.futures.Future] = None  # of the compiled sweep
 
     # --- lehpa_mjx.training's hooks ---------------------------------------------------
-    def compile(self, abstract_state, resume: bool) -> dict[str, concurrent.futures.Future]:
+    def compile(self, abstract_state, resume: bool, after=None) -> dict[str, concurrent.futures.Future]:
         """Starts the sweep's compile in the background, and the passive/oracle baseline
-        but where a resume may bring it (`restore`); returns the futures by what they do."""
+        but where a resume may bring it (`restore`), each once the future `after` (the
+        training chunk's compile) is done: they would otherwise compete with it for the
+        cores and Python's lock, and training starts with the chunk. Returns the futures
+        by what they do."""
         abstract = _policy_params(abstract_state)
         env_key = self.env.program_key() if self.config.run.devices == 1 else None  # as training's
         key = None if env_key is None else repr((env_key, self.config.td3, self.seeds, self.cycles))
         self.compiled = cli.in_background(
-            lambda: compile_cache.trace(self.sweep, abstract, name="policy_sweep", key=key).compile()
+            _after(after, lambda: compile_cache.trace(self.sweep, abstract, name="policy_sweep", key=key).compile())
         )
-        self.baseline = None if resume else self._start_baseline()
         started = {"evaluation sweep compiled": self.compiled}
-        if self.baseline is not None:
+        if not resume:
+            self.baseline = self._start_baseline(after)
             started["passive/oracle sweep compiled and run"] = self.baseline
         return started
 
-    def _start_baseline(self):
+    def _start_baseline(self, after=None):
         """A future of (passive RMS, oracle RMS, oracle terminated), numpy."""
 
         def sweep():
             out = protocol.run_sweep(None, self.config.env, cycles=self.cycles, model=self.env.model)
             return np.asarray(out.rms[0]), np.asarray(out.rms[1]), np.asarray(out.terminated[1])
 
-        return cli.in_background(sweep)
+        return cli.in_background(_after(after, sweep))
 
     def open_log(
         self, out_dir: pathlib.Path, clock, keep_until_env_steps: Optional[int], scalars: tensorboard_log.ScalarLog
@@ -204,11 +219,19 @@ class PaperEvaluation:
         self.curve = training.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS, keep_until_env_steps)
 
     def due(self, chunks: int, wall: float, run) -> bool:
+        """By chunks: every eval_every_chunks (waiting for the sweep if it is still
+        compiling, so that the evaluated steps do not depend on the machine); by time:
+        once eval_every_s passed and the sweep and the baseline are ready (training goes
+        on meanwhile)."""
         by_chunks = run.eval_every_chunks and chunks % run.eval_every_chunks == 0
-        by_time = run.eval_every_s and wall - self.last_wall >= run.eval_every_s
+        by_time = run.eval_every_s and wall - self.last_wall >= run.eval_every_s and self._ready()
         return bool(by_chunks or by_time)
 
+    def _ready(self) -> bool:
+        return all(f is not None and f.done() for f in (self.compiled, self.baseline))
+
     def evaluate(self, state, env_steps: int) -> list[Evaluation]:
+        assert self.compiled is not None, "compile() starts the sweep's compile"
         rms, terminated = jax.device_get(self.compiled.result()(_policy_params(state)))
         passive_rms = self.passive_and_oracle()[0]
         evals = [evaluation(rms[k], passive_rms, terminated[k]) for k in range(self.seeds)]
