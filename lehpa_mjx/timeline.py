@@ -2,10 +2,10 @@
 
 A training run's `timeline.json` (lehpa_mjx.training) lists, in order: the run's clock
 starting (after Python, jax and the device are up), each program's compile finishing
-(they compile side by side, in background threads), the first training chunk, every
-evaluation and the files written. Issue 16 times the paper's result "compile included,
-cold" from the process start, which the run's own clock (curve.csv, log.csv) starts
-after.
+(in background threads: the init beside the training chunk, the sweeps after it), the
+first training chunk, every evaluation and the files written. Issue 16 times the paper's
+result "compile included, cold" from the process start, which the run's own clock
+(curve.csv, log.csv) starts after.
 """
 
 import json
