@@ -14,7 +14,7 @@ import os
 import sys
 import threading
 import traceback
-from typing import Callable, Optional, Sequence
+from typing import Callable, NoReturn, Optional, Sequence
 
 VERBOSE_FLAG = "--verbose"
 VERBOSE_ENV_VAR = "LEHPA_VERBOSE"
@@ -52,30 +52,32 @@ def run(main_fn: Callable[[Optional[Sequence[str]]], Optional[int]], argv: Optio
         if verbose_requested(argv):
             traceback.print_exc()
         print(f"error: {str(err) or type(err).__name__}", file=sys.stderr)
-        _exit_now_if_running_in_background(INPUT_ERROR_EXIT_CODE, earlier)
+        if _started_since(earlier):
+            _exit_now(INPUT_ERROR_EXIT_CODE, _LEFT_RUNNING)
         return INPUT_ERROR_EXIT_CODE
     except Exception:
         if not _started_since(earlier):
             raise
         traceback.print_exc()
-        _exit_now_if_running_in_background(1, earlier)
-        raise
+        _exit_now(1, _LEFT_RUNNING)
     return 0 if code is None else code
 
 
 _BACKGROUND: set = set()  # the threads of in_background still running
+_LEFT_RUNNING = "(exiting without waiting for the compiles still running in the background)"
 
 
 def _started_since(earlier: set) -> bool:
     return any(t.is_alive() for t in set(_BACKGROUND) - earlier)
 
 
-def _exit_now_if_running_in_background(code: int, earlier: set) -> None:
-    if _started_since(earlier):
-        print("(exiting without waiting for the compiles still running in the background)", file=sys.stderr)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+def _exit_now(code: int, message: str) -> NoReturn:
+    """`message` on stderr, then exit with `code` at once, without the interpreter's
+    shutdown (module docstring)."""
+    print(message, file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def in_background(fn, *args, **kwargs):
@@ -109,7 +111,4 @@ def exit_interrupted_before_training():
     Not a normal shutdown: tearing down a daemon thread inside an XLA compile can abort
     the interpreter ("FATAL: exception not rethrown").
     """
-    print("interrupted before the first training step: nothing to save", file=sys.stderr)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(130)
+    _exit_now(130, "interrupted before the first training step: nothing to save")

@@ -427,12 +427,11 @@ def train(
     resume_step: Optional[int] = None,
     progress: bool = True,
     on_chunk=None,
-    timeline: Optional[timeline_lib.Timeline] = None,
 ) -> Outcome:
     """The host loop (module docstring) for any Brax-API env. `evaluation`: the periodic
     evaluation (lehpa_mjx.eval.selection.PaperEvaluation) or None; `on_chunk(env_steps)`
-    after each chunk's log row (tests use it to interrupt); `timeline` receives the stages'
-    times (a new one by default; Outcome.timeline)."""
+    after each chunk's log row (tests use it to interrupt). Outcome.timeline holds when each
+    stage happened."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     checkpoints = (
@@ -442,7 +441,7 @@ def train(
         if not resume and checkpoints is not None:
             _refuse_existing_checkpoints(out_dir)
         clock = Clock()  # from the start: compiles, the baseline and a resume's restore count
-        timeline = timeline or timeline_lib.Timeline()
+        timeline = timeline_lib.Timeline()
         timeline.mark("run clock started")
         programs = make_programs(env, config, run)
         compiled_chunk = programs.compile_chunk(run.chunk_iterations)
