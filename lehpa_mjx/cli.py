@@ -10,7 +10,9 @@ process at once, after its message: the interpreter's normal shutdown would tear
 a thread inside XLA, which can crash it (a segmentation fault after the traceback).
 """
 
+import contextlib
 import os
+import signal
 import sys
 import threading
 import traceback
@@ -103,6 +105,24 @@ def in_background(fn, *args, **kwargs):
     _BACKGROUND.add(thread)
     thread.start()
     return future
+
+
+@contextlib.contextmanager
+def interrupt_deferred(what: str):
+    """Ctrl-C (SIGINT) inside the block is noted, not raised: the block (writing a run's
+    results, a few seconds) finishes whole. Elsewhere than the main thread, a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def note(signum, frame):
+        print(f"interrupted while {what}: finishing that first", file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGINT, note)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def exit_interrupted_before_training():

@@ -11,6 +11,8 @@ The cache skips XLA's compile, not JAX's tracing, about 40 % of a cold compile h
 chunk and init, the sweeps) also keep their traced program in `traced/` beside it
 (`trace`: jax.export's serialized StableHLO), keyed by what they were traced
 from: a warm start reads the program in milliseconds, and its compile is a cache hit.
+The evaluation's passive/oracle baseline, a function of the env's config and model
+and the code, is kept there as well (`computed`).
 """
 
 import functools
@@ -23,6 +25,7 @@ import pickle
 from typing import Any, Callable, NamedTuple, Optional
 
 import jax
+import numpy as np
 
 from lehpa_mjx.sim import constants
 
@@ -145,6 +148,33 @@ def trace(fn, *args, name: str, key: Optional[str], donate: bool = False) -> Tra
         return trace(fn, *args, name=name, key=None, donate=donate)
     abstract = jax.tree.unflatten(out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exported.out_avals])
     return Traced(lowered, out_tree, abstract)
+
+
+def computed(name: str, key: Optional[str], compute: Callable[[], tuple]) -> tuple:
+    """`compute()`, a tuple of numpy arrays determined by `key`, the code and the backend,
+    read from or kept in `traced_dir()` (as a traced program is; with None or the cache
+    off, computed as usual). The evaluation's passive/oracle baseline: a warm start would
+    otherwise run it again beside training, and wait for it before its first evaluation."""
+    directory = traced_dir()
+    if key is None or directory is None:
+        return compute()
+    path = directory / f"{name}-{_signature_digest(key, [], None)}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as kept:
+                return tuple(kept[f"arr_{i}"] for i in range(len(kept.files)))
+        except Exception as err:  # a truncated or foreign file: compute again and replace it
+            logger.warning("ignoring the unreadable kept result %s (%s)", path, err)
+    result = tuple(np.asarray(a) for a in compute())
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
+        with partial.open("wb") as f:
+            np.savez(f, *result)
+        partial.replace(path)
+    except OSError as err:  # a read-only cache: computed again next time
+        logger.warning("could not keep %s (%s)", path, err)
+    return result
 
 
 def _signature_digest(key: str, leaves, in_tree) -> str:

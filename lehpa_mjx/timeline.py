@@ -2,8 +2,9 @@
 
 A training run's `timeline.json` (lehpa_mjx.training) lists, in order: the run's clock
 starting (after Python, jax and the device are up), each program's compile finishing
-(in background threads: the init beside the training chunk, the sweeps after it), the
-first training chunk, every evaluation and the files written. Issue 16 times the paper's
+(in background threads: the init beside the training chunk; the sweeps beside it on an
+accelerator, after it on the CPU), the first training chunk, every evaluation and the
+files written, or a stop before them ("stopped (KeyboardInterrupt)"). Issue 16 times the paper's
 result "compile included, cold" from the process start, which the run's own clock
 (curve.csv, log.csv) starts after.
 """

@@ -17,11 +17,13 @@ env steps, training metrics; a mean over no finished episode is left empty) and 
 TensorBoard events, curve.csv and curve.png (every evaluation), checkpoints/<env
 steps>/, seed<k>/ (each seed's selected policy, exported), policy.bin/json/jax (the
 best seed's), report.json, table.md and figures (its evaluation), summary.json,
-timeline.json (lehpa_mjx.timeline).
+timeline.json (lehpa_mjx.timeline; also written when a run stops before its results).
 Ctrl-C during training saves a checkpoint (where they are on), evaluates and exports
-what there is; during the first compile it stops at once with nothing to save.
+what there is; during the first compile it stops at once with nothing to save but
+timeline.json.
 """
 
+import concurrent.futures
 import csv
 import dataclasses
 import json
@@ -216,16 +218,31 @@ class Programs(NamedTuple):
         """A future of the seeded initial TrainState (compiled and run in the background)."""
         return cli.in_background(lambda: self.traced_init.compile()(self.keys))
 
-    def compile_chunk(self, iterations: int):
-        """A future of the chunk compiled for `iterations`, a function of the state (in the
-        background)."""
+    def compile_chunk(self, iterations: int) -> "ChunkCompile":
+        """The chunk for `iterations`, a function of the state, traced then compiled in the
+        background: futures of each stage."""
         key = None if self.cache_key is None else f"{self.cache_key} iterations={iterations}"
+        traced: concurrent.futures.Future = concurrent.futures.Future()
 
         def compile_():
             chunk = lambda state: self.chunk(state, iterations)
-            return compile_cache.trace(chunk, self.abstract_state, name="chunk", key=key, donate=True).compile()
+            try:
+                program = compile_cache.trace(chunk, self.abstract_state, name="chunk", key=key, donate=True)
+            except BaseException as err:
+                traced.set_exception(err)
+                raise
+            traced.set_result(None)
+            return program.compile()
 
-        return cli.in_background(compile_)
+        return ChunkCompile(traced, cli.in_background(compile_))
+
+
+class ChunkCompile(NamedTuple):
+    """Futures of the training chunk's trace (Python, holding the interpreter's lock) and of
+    its compile (XLA, which lets other threads run)."""
+
+    traced: concurrent.futures.Future  # of None
+    compiled: concurrent.futures.Future  # of the compiled chunk, a function of the state
 
 
 def _seeded(sharding: NamedSharding) -> NamedSharding:
@@ -437,17 +454,27 @@ def train(
     checkpoints = (
         checkpoint_lib.manager(out_dir / "checkpoints", run.max_checkpoints) if run.checkpoint_every_chunks else None
     )
+    timeline = timeline_lib.Timeline()
     try:
         if not resume and checkpoints is not None:
             _refuse_existing_checkpoints(out_dir)
         clock = Clock()  # from the start: compiles, the baseline and a resume's restore count
-        timeline = timeline_lib.Timeline()
         timeline.mark("run clock started")
         programs = make_programs(env, config, run)
-        compiled_chunk = programs.compile_chunk(run.chunk_iterations)
+        chunk = programs.compile_chunk(run.chunk_iterations)
+        compiled_chunk = chunk.compiled
+        timeline.mark_when_done(chunk.traced, "training chunk traced")
         timeline.mark_when_done(compiled_chunk, "training chunk compiled")
         if evaluation is not None:
-            for what, future in evaluation.compile(programs.abstract_state, resume, after=compiled_chunk).items():
+            # On the CPU the sweeps compile after the chunk: beside it they compete for the
+            # same cores and Python's lock, and delay training (timeline_cpu/). An
+            # accelerator's host has cores to spare for XLA's compiles, and there the first
+            # evaluation waits on the slowest program instead (robust's came at 114 s with
+            # all at once, at 350 s with the sweeps after the chunk: H100 then H200,
+            # 2026-12-15/21): they start once the chunk is traced, so that their tracing
+            # does not hold up the chunk's.
+            after = compiled_chunk if jax.default_backend() == "cpu" else chunk.traced
+            for what, future in evaluation.compile(programs.abstract_state, resume, after=after).items():
                 timeline.mark_when_done(future, what)
         print(
             "compiling the training step"
@@ -457,6 +484,11 @@ def train(
         )
         state, host = _start(programs, checkpoints, evaluation, resume, resume_step, timeline)
         clock.before_s = host.get("wall_clock_s", 0.0)
+        if evaluation is not None and jax.default_backend() != "cpu":
+            # Training waits for the passive/oracle baseline, which the first evaluation needs:
+            # beside the chunks on the same device stream each of its loop iterations waits
+            # behind theirs (about 30 s beside training in a warm run of the paper preset, H200).
+            evaluation.wait_for_baseline()
         return _loop(
             compiled_chunk,
             state,
@@ -471,6 +503,10 @@ def train(
             on_chunk,
             timeline,
         )
+    except BaseException as err:  # a stop before the results: the timeline says how far it got
+        timeline.mark(f"stopped ({type(err).__name__})")
+        timeline.write(out_dir / "timeline.json")
+        raise
     finally:
         if checkpoints is not None:
             checkpoints.close()
@@ -611,9 +647,10 @@ def run(
         resume_step=resume_step,
         progress=progress,
     )
-    summary = evaluation.finish(out_dir, outcome)
-    outcome.timeline.mark("results written")
-    outcome.timeline.write(out_dir / "timeline.json")
+    with cli.interrupt_deferred("writing the results"):  # a Ctrl-C now would lose the run
+        summary = evaluation.finish(out_dir, outcome)
+        outcome.timeline.mark("results written")
+        outcome.timeline.write(out_dir / "timeline.json")
     return summary
 
 

@@ -69,6 +69,22 @@ def test_an_unreadable_file_is_traced_again_and_replaced(traced_dir, caplog):
     assert fn.traces == 2  # the replacement reads back
 
 
+def test_a_kept_result_is_read_back_and_a_bad_one_computed_again(traced_dir, caplog):
+    calls = []
+    compute = lambda: calls.append(1) or (np.arange(3.0), np.array([True, False]))
+    first = compile_cache.computed("baseline", "k", compute)
+    again = compile_cache.computed("baseline", "k", compute)
+    assert len(calls) == 1 and [a.tolist() for a in again] == [[0.0, 1.0, 2.0], [True, False]]
+    assert again[1].dtype == bool and all(np.array_equal(a, b) for a, b in zip(first, again))
+    compile_cache.computed("baseline", "another config", compute)
+    compile_cache.computed("baseline", None, compute)  # not kept
+    assert len(calls) == 3 and len(list(traced_dir.iterdir())) == 2
+    for path in traced_dir.iterdir():
+        path.write_bytes(b"truncated")
+    assert [a.tolist() for a in compile_cache.computed("baseline", "k", compute)][0] == [0.0, 1.0, 2.0]
+    assert len(calls) == 4 and "unreadable kept result" in caplog.text
+
+
 def test_donated_arguments_are_donated(traced_dir):
     for _ in range(2):  # traced, then read back
         x = jnp.arange(3.0) + 0.0

@@ -1,8 +1,10 @@
 """Start-up behaviour of every command: no import noise, the compilation cache."""
 
+import json
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -123,7 +125,6 @@ def test_ctrl_c_while_compiling_exits_at_once(tmp_path):
     seconds (the landed code waited for the background sweep's compile, minutes on
     the CPU, and printed a traceback)."""
     import signal
-    import time
 
     config = (
         '{"td3": {"num_envs": 4, "batch_size": 32, "buffer_capacity": 4096, "warmup_steps": 8, '
@@ -159,6 +160,9 @@ def test_ctrl_c_while_compiling_exits_at_once(tmp_path):
     assert time.perf_counter() - sent < 15
     assert proc.returncode == 130, err
     assert "nothing to save" in err and "Traceback" not in err
+    # How far the cold start got is kept (the GPU run of 2026-12-21 stopped inside its compile).
+    events = [e["event"] for e in json.loads((tmp_path / "run" / "timeline.json").read_text())["events"]]
+    assert events[0] == "run clock started" and events[-1] == "stopped (KeyboardInterrupt)"
 
 
 @pytest.mark.parametrize(
@@ -198,3 +202,22 @@ def test_an_input_error_in_process_ignores_earlier_background_work():
         assert cli.run(bad_input, []) == cli.INPUT_ERROR_EXIT_CODE
     finally:
         release.set()
+
+
+def test_ctrl_c_while_writing_results_is_deferred(capsys):
+    """The results of a run are written whole (the GPU run of 2026-12-21 lost its results
+    to a SIGINT while writing them)."""
+    import signal
+
+    from lehpa_mjx import cli
+
+    before = signal.getsignal(signal.SIGINT)
+    with cli.interrupt_deferred("writing the results"):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)  # the handler runs between bytecodes of the main thread
+        finished = True
+    assert finished and signal.getsignal(signal.SIGINT) is before
+    assert "interrupted while writing the results" in capsys.readouterr().err
+    with pytest.raises(KeyboardInterrupt):  # and Ctrl-C works again after it
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)

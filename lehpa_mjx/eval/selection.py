@@ -198,18 +198,19 @@ class PaperEvaluation:
         )
         started = {"evaluation sweep compiled": self.compiled}
         if not resume:
-            self.baseline = self._start_baseline(after)
+            self.baseline = self._start_baseline(after, None if env_key is None else repr((env_key, self.cycles)))
             started["passive/oracle sweep compiled and run"] = self.baseline
         return started
 
-    def _start_baseline(self, after=None):
-        """A future of (passive RMS, oracle RMS, oracle terminated), numpy."""
+    def _start_baseline(self, after=None, key: Optional[str] = None):
+        """A future of (passive RMS, oracle RMS, oracle terminated), numpy; kept in the
+        compilation cache under `key` (compile_cache.computed) where one is given."""
 
         def sweep():
             out = protocol.run_sweep(None, self.config.env, cycles=self.cycles, model=self.env.model)
             return np.asarray(out.rms[0]), np.asarray(out.rms[1]), np.asarray(out.terminated[1])
 
-        return cli.in_background(_after(after, sweep))
+        return cli.in_background(_after(after, lambda: compile_cache.computed("baseline", key, sweep)))
 
     def open_log(
         self, out_dir: pathlib.Path, clock, keep_until_env_steps: Optional[int], scalars: tensorboard_log.ScalarLog
@@ -226,6 +227,11 @@ class PaperEvaluation:
         by_chunks = run.eval_every_chunks and chunks % run.eval_every_chunks == 0
         by_time = run.eval_every_s and wall - self.last_wall >= run.eval_every_s and self._ready()
         return bool(by_chunks or by_time)
+
+    def wait_for_baseline(self) -> None:
+        """Until the passive/oracle baseline is done (or failed: its waiter sees that)."""
+        if self.baseline is not None:
+            concurrent.futures.wait([self.baseline])
 
     def _ready(self) -> bool:
         return all(f is not None and f.done() for f in (self.compiled, self.baseline))
