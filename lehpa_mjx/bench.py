@@ -5,6 +5,9 @@
       vmapped over env counts, and single-thread C MuJoCo on the same MJCF.
   python -m lehpa_mjx.bench compile [--configs cpu paper]
       seconds to trace and to compile the training chunk and the evaluation sweep, cold.
+  python -m lehpa_mjx.bench profile [--envs 16384] [--substeps 200] [--unrolls 2 4 8]
+      time and kernels per substep of each stage of the substep, and of the substep
+      with its scan unrolled (lehpa_mjx.bench_profile).
   python -m lehpa_mjx.bench train [--envs ...] [--devices 1 2 4 8]
       env steps/s and gradient updates/s of the whole jitted training iteration;
       --devices: weak scaling over that many devices of the host, --envs per device
@@ -140,13 +143,14 @@ def bench_c_mujoco(seconds: float = 2.0) -> dict:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("what", choices=("physics", "train", "compile"))
+    parser.add_argument("what", choices=("physics", "train", "compile", "profile"))
     parser.add_argument("--configs", nargs="+", default=["cpu", "paper"], help="compile: the configs")
     parser.add_argument("--envs", type=int, nargs="+")
     parser.add_argument("--substeps", type=int, default=400, help="physics: substeps per timed call")
     parser.add_argument(
         "--devices", type=int, nargs="+", help="train: device counts (weak scaling; --envs are per device)"
     )
+    parser.add_argument("--unrolls", type=int, nargs="*", default=[2, 4, 8], help="profile: scan unroll factors")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
         "--out",
@@ -161,6 +165,17 @@ def main(argv=None):
         data = bench_physics(tuple(args.envs or (1024, 4096, 16384, 65536)), args.substeps, args.repeats)
     elif args.what == "compile":
         data = bench_compile(tuple(args.configs))
+    elif args.what == "profile":
+        from lehpa_mjx import bench_profile
+
+        if args.envs and len(args.envs) > 1:
+            raise ValueError("profile: one --envs value")
+        data = bench_profile.profile(
+            (args.envs or [16384])[0],
+            args.substeps if args.substeps != 400 else 200,
+            args.repeats,
+            unrolls=args.unrolls,
+        )
     else:
         from lehpa_mjx import bench_train
 
