@@ -146,7 +146,7 @@ def main(argv=None):
     parser.add_argument("what", choices=("physics", "train", "compile", "profile"))
     parser.add_argument("--configs", nargs="+", default=["cpu", "paper"], help="compile: the configs")
     parser.add_argument("--envs", type=int, nargs="+")
-    parser.add_argument("--substeps", type=int, default=400, help="physics: substeps per timed call")
+    parser.add_argument("--substeps", type=int, help="physics, profile: substeps per timed call (default 400, 200)")
     parser.add_argument(
         "--devices", type=int, nargs="+", help="train: device counts (weak scaling; --envs are per device)"
     )
@@ -162,7 +162,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     print(f"device: {device_description()}")
     if args.what == "physics":
-        data = bench_physics(tuple(args.envs or (1024, 4096, 16384, 65536)), args.substeps, args.repeats)
+        data = bench_physics(tuple(args.envs or (1024, 4096, 16384, 65536)), args.substeps or 400, args.repeats)
     elif args.what == "compile":
         data = bench_compile(tuple(args.configs))
     elif args.what == "profile":
@@ -172,7 +172,7 @@ def main(argv=None):
             raise ValueError("profile: one --envs value")
         data = bench_profile.profile(
             (args.envs or [16384])[0],
-            args.substeps if args.substeps != 400 else 200,
+            args.substeps or 200,
             args.repeats,
             unrolls=args.unrolls,
         )

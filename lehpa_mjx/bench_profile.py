@@ -20,7 +20,6 @@ ops; bookkeeping like tuples and bitcasts left out), counted in the optimized HL
 
 import functools
 import re
-import statistics
 import time
 from typing import Callable, Sequence
 
@@ -28,6 +27,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
+from lehpa_mjx import bench
 from lehpa_mjx.sim import constants, physics
 
 EPS = 1e-20  # the feedback's weight: far below float32's resolution of any state
@@ -69,7 +69,8 @@ def loop_body_kernels(hlo_text: str) -> dict:
 
 
 def _stage_programs(model: physics.CoupledModel, state0: physics.PhysicsState, substeps: int, unrolls: Sequence[int]):
-    """{name: (fn of the batched start state, unroll)}: each a vmapped scan of one stage."""
+    """{name: () -> (the stage's vmapped scan, its batched arguments)}; the kinematics and
+    forces that some stages hold fixed are computed only where one of them is built."""
     nv = model.mj_exo.nv
 
     def scanned(body, unroll=1):
@@ -159,12 +160,7 @@ def profile(
         unroll = int(name.removeprefix("substep_unroll")) if name.startswith("substep_unroll") else 1
         kernels = {k: v / unroll for k, v in loop_body_kernels(compiled.as_text() or "").items()}
         jax.block_until_ready(compiled(*args))  # a first call outside the timing
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            jax.block_until_ready(compiled(*args))
-            times.append(time.perf_counter() - start)
-        us = statistics.median(times) / substeps * 1e6
+        us = bench._median_time(lambda: compiled(*args), repeats) / substeps * 1e6
         rows.append({"program": name, "us_per_substep": us, "kernels_per_substep": kernels, "compile_s": compile_s})
         print(f"  {name:18s} {us:9.1f} us/substep  {kernels['total']:6.1f} kernels  (compile {compile_s:.1f} s)")
     whole = next((r["us_per_substep"] for r in rows if r["program"] == "substep"), None)

@@ -18,6 +18,7 @@ and the code, is kept there as well (`computed`).
 import functools
 import hashlib
 import importlib.metadata
+import io
 import logging
 import os
 import pathlib
@@ -166,14 +167,9 @@ def computed(name: str, key: Optional[str], compute: Callable[[], tuple]) -> tup
         except Exception as err:  # a truncated or foreign file: compute again and replace it
             logger.warning("ignoring the unreadable kept result %s (%s)", path, err)
     result = tuple(np.asarray(a) for a in compute())
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
-        with partial.open("wb") as f:
-            np.savez(f, *result)
-        partial.replace(path)
-    except OSError as err:  # a read-only cache: computed again next time
-        logger.warning("could not keep %s (%s)", path, err)
+    buffer = io.BytesIO()
+    np.savez(buffer, *result)
+    _write_atomically(path, buffer.getvalue())
     return result
 
 
@@ -212,11 +208,15 @@ def _read(path: pathlib.Path):
 
 
 def _write(path: pathlib.Path, exported, out_tree) -> None:
-    """Atomically (a concurrent reader sees the old file or the whole new one)."""
+    _write_atomically(path, pickle.dumps({"exported": exported.serialize(), "out_tree": out_tree}))
+
+
+def _write_atomically(path: pathlib.Path, data: bytes) -> None:
+    """A concurrent reader sees the old file or the whole new one."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
-        partial.write_bytes(pickle.dumps({"exported": exported.serialize(), "out_tree": out_tree}))
+        partial.write_bytes(data)
         partial.replace(path)
-    except OSError as err:  # a read-only cache: the run goes on, tracing next time too
-        logger.warning("could not keep the traced program %s (%s)", path, err)
+    except OSError as err:  # a read-only cache: the run goes on, doing the work again next time
+        logger.warning("could not keep %s (%s)", path, err)

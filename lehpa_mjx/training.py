@@ -461,6 +461,7 @@ def train(
         clock = Clock()  # from the start: compiles, the baseline and a resume's restore count
         timeline.mark("run clock started")
         programs = make_programs(env, config, run)
+        on_cpu = jax.default_backend() == "cpu"
         chunk = programs.compile_chunk(run.chunk_iterations)
         compiled_chunk = chunk.compiled
         timeline.mark_when_done(chunk.traced, "training chunk traced")
@@ -473,7 +474,7 @@ def train(
             # all at once, at 350 s with the sweeps after the chunk: H100 then H200,
             # 2026-12-15/21): they start once the chunk is traced, so that their tracing
             # does not hold up the chunk's.
-            after = compiled_chunk if jax.default_backend() == "cpu" else chunk.traced
+            after = compiled_chunk if on_cpu else chunk.traced
             for what, future in evaluation.compile(programs.abstract_state, resume, after=after).items():
                 timeline.mark_when_done(future, what)
         print(
@@ -484,7 +485,7 @@ def train(
         )
         state, host = _start(programs, checkpoints, evaluation, resume, resume_step, timeline)
         clock.before_s = host.get("wall_clock_s", 0.0)
-        if evaluation is not None and jax.default_backend() != "cpu":
+        if evaluation is not None and not on_cpu:
             # Training waits for the passive/oracle baseline, which the first evaluation needs:
             # beside the chunks on the same device stream each of its loop iterations waits
             # behind theirs (about 30 s beside training in a warm run of the paper preset, H200).
