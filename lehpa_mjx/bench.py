@@ -3,12 +3,14 @@
   python -m lehpa_mjx.bench physics [--envs 1024 4096 16384 65536] [--substeps 400]
       physics substeps per second of the full coupled model (passive torques),
       vmapped over env counts, and single-thread C MuJoCo on the same MJCF.
+      --exo-dynamics planar mjx: each way of computing the exo's rigid-body terms
+      in turn, in one run (also for profile).
   python -m lehpa_mjx.bench compile [--configs cpu paper]
       seconds to trace and to compile the training chunk and the evaluation sweep, cold.
   python -m lehpa_mjx.bench profile [--envs 16384] [--substeps 200] [--unrolls 2 4 8]
       time and kernels per substep of each stage of the substep, and of the substep
       with its scan unrolled (lehpa_mjx.bench_profile).
-  python -m lehpa_mjx.bench train [--envs ...] [--devices 1 2 4 8]
+  python -m lehpa_mjx.bench train [--envs ...] [--devices 1 2 4 8] [--configs best]
       env steps/s and gradient updates/s of the whole jitted training iteration;
       --devices: weak scaling over that many devices of the host, --envs per device
       (written to bench_train_scaling_<device>.json).
@@ -30,7 +32,7 @@ import jax.numpy as jnp
 import mujoco
 
 from lehpa_mjx import cli, progress as progress_lib
-from lehpa_mjx.sim import constants, physics
+from lehpa_mjx.sim import constants, exo_dynamics, physics
 
 
 def device_description() -> str:
@@ -50,11 +52,14 @@ def _median_time(fn, repeats: int, after_each=lambda: None) -> float:
     return statistics.median(times)
 
 
-def bench_physics(env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, repeats: int = 3) -> dict:
-    model = physics.CoupledModel()
+def bench_physics(
+    env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, repeats: int = 3, exo_dynamics=("planar",)
+) -> dict:
     results = []
-    with progress_lib.bar(len(env_counts) * repeats, "physics benchmark", "call") as bar:
-        for n in env_counts:
+    runs = [(mode, n) for mode in exo_dynamics for n in env_counts]
+    with progress_lib.bar(len(runs) * repeats, "physics benchmark", "call") as bar:
+        for mode, n in runs:
+            model = physics.CoupledModel(config=physics.PhysicsConfig(exo_dynamics=mode))
             key = jax.random.key(n)
             phases = jax.random.uniform(key, (n,))
             periods = jnp.full((n,), 1.0)
@@ -62,14 +67,20 @@ def bench_physics(env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, re
             run = progress_lib.compile_with_phase_line(
                 jax.vmap(lambda s: physics.simulate(model, s, substeps)[0]),
                 states,
-                what=f"{substeps} substeps at {n} envs",
+                what=f"{substeps} substeps at {n} envs ({mode})",
             )
             jax.block_until_ready(run(states))  # a first call outside the timing
             seconds = _median_time(lambda: run(states), repeats, lambda: bar.update(1))
             results.append(
-                {"num_envs": n, "substeps": substeps, "seconds": seconds, "physics_steps_per_s": n * substeps / seconds}
+                {
+                    "exo_dynamics": mode,
+                    "num_envs": n,
+                    "substeps": substeps,
+                    "seconds": seconds,
+                    "physics_steps_per_s": n * substeps / seconds,
+                }
             )
-            bar.write(f"  {n:7d} envs: {n * substeps / seconds / 1e6:8.2f} M physics steps/s")
+            bar.write(f"  {mode:6s} {n:7d} envs: {n * substeps / seconds / 1e6:8.2f} M physics steps/s")
     return {
         "model": "coupled human + exo (penalty contact)",
         "results": results,
@@ -144,7 +155,9 @@ def bench_c_mujoco(seconds: float = 2.0) -> dict:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("what", choices=("physics", "train", "compile", "profile"))
-    parser.add_argument("--configs", nargs="+", default=["cpu", "paper"], help="compile: the configs")
+    parser.add_argument(
+        "--configs", nargs="+", help="compile: the configs (default cpu paper); train: the one config (default best)"
+    )
     parser.add_argument("--envs", type=int, nargs="+")
     parser.add_argument("--substeps", type=int, help="physics, profile: substeps per timed call (default 400, 200)")
     parser.add_argument(
@@ -152,6 +165,13 @@ def main(argv=None):
     )
     parser.add_argument("--unrolls", type=int, nargs="*", default=[2, 4, 8], help="profile: scan unroll factors")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--exo-dynamics",
+        nargs="+",
+        choices=exo_dynamics.EXO_DYNAMICS,
+        default=["planar"],
+        help="physics, profile: the exo's rigid-body terms, each in turn (default planar)",
+    )
     parser.add_argument(
         "--out",
         type=pathlib.Path,
@@ -162,9 +182,11 @@ def main(argv=None):
     args = parser.parse_args(argv)
     print(f"device: {device_description()}")
     if args.what == "physics":
-        data = bench_physics(tuple(args.envs or (1024, 4096, 16384, 65536)), args.substeps or 400, args.repeats)
+        data = bench_physics(
+            tuple(args.envs or (1024, 4096, 16384, 65536)), args.substeps or 400, args.repeats, args.exo_dynamics
+        )
     elif args.what == "compile":
-        data = bench_compile(tuple(args.configs))
+        data = bench_compile(tuple(args.configs or ("cpu", "paper")))
     elif args.what == "profile":
         from lehpa_mjx import bench_profile
 
@@ -175,11 +197,15 @@ def main(argv=None):
             args.substeps or 200,
             args.repeats,
             unrolls=args.unrolls,
+            exo_dynamics=args.exo_dynamics,
         )
     else:
         from lehpa_mjx import bench_train
 
+        if args.configs and len(args.configs) > 1:
+            raise ValueError("train: one --configs value")
         data = bench_train.bench_train(
+            config=args.configs[0] if args.configs else None,
             **({"env_counts": tuple(args.envs)} if args.envs else {}),
             **({"devices": tuple(args.devices)} if args.devices else {}),
         )

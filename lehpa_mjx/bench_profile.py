@@ -6,7 +6,9 @@ change anything (EPS x a sum of what it computed), so that XLA can neither drop 
 nor hoist it out of the loop:
   human: the reference gait's angles, rates and accelerations and the human's sites and
     their velocities (a jvp of the planar kinematics);
-  exo_kinematics: MJX kinematics, com, crb, rne and the point Jacobians;
+  exo_kinematics: the exo's points, their Jacobians, M, the bias forces and the body
+    frames (`CoupledModel.exo_kinematics`: closed form, or MJX's general code with
+    `exo_dynamics="mjx"`);
   interaction: the HEI, ground and knee-stop forces and the generalized damping, the exo
     kinematics held fixed (the human's included, as in the substep);
   integrate: the implicit step, (M + theta dt D) qacc = qfrc - bias by Cholesky, with M
@@ -25,7 +27,6 @@ from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 
 from lehpa_mjx import bench
 from lehpa_mjx.sim import constants, physics
@@ -86,24 +87,23 @@ def _stage_programs(model: physics.CoupledModel, state0: physics.PhysicsState, s
 
     def exo_kinematics(s):
         def body(c):
-            d, points, jacp = model.exo_kinematics(*c)
-            total = points.sum() + jacp.sum() + mjx.full_m(model.mjx_exo, d).sum() + d.qfrc_bias.sum() + d.xmat.sum()
+            total = sum(x.sum() for x in model.exo_kinematics(*c))
             return c[0] + EPS * total, c[1] + EPS * total
 
         return scanned(body)((s.exo_qpos, s.exo_qvel))
 
-    def interaction(s, d, points, jacp):
+    def interaction(s, kin):
         def body(c):
-            it = model.interaction(c, d, points, jacp)
+            it = model.interaction(c, kin)
             total = it.qfrc.sum() + it.damping.sum() + it.point_force.sum() + it.anchor_x.sum()
             return c.replace(exo_qvel=c.exo_qvel + EPS * total, time_s=c.time_s + model.dt)
 
         return scanned(body)(s)
 
-    def integrate(s, d, it):
+    def integrate(s, kin, it):
         def body(c):
             damping = it.damping + EPS * c[1].sum() * jnp.eye(nv)
-            return model.exo_integrate(d, c[0], c[1], it.qfrc, damping)[:2]
+            return model.exo_integrate(kin, c[0], c[1], it.qfrc, damping)[:2]
 
         return scanned(body)((s.exo_qpos, s.exo_qvel))
 
@@ -113,15 +113,15 @@ def _stage_programs(model: physics.CoupledModel, state0: physics.PhysicsState, s
 
     @functools.cache
     def held_fixed():  # the kinematics and forces at the start, for the stages that hold them
-        d, points, jacp = jax.jit(jax.vmap(model.exo_kinematics))(state0.exo_qpos, state0.exo_qvel)
-        return d, points, jacp, jax.jit(jax.vmap(model.interaction))(state0, d, points, jacp)
+        kin = jax.jit(jax.vmap(model.exo_kinematics))(state0.exo_qpos, state0.exo_qvel)
+        return kin, jax.jit(jax.vmap(model.interaction))(state0, kin)
 
     # {name: () -> (batched fn, its arguments)}, built only where the stage is run
     programs: dict[str, Callable[[], tuple[Callable, tuple]]] = {
         "human": lambda: (jax.vmap(human), (state0,)),
         "exo_kinematics": lambda: (jax.vmap(exo_kinematics), (state0,)),
-        "interaction": lambda: (jax.vmap(interaction), (state0, *held_fixed()[:3])),
-        "integrate": lambda: (jax.vmap(integrate), (state0, held_fixed()[0], held_fixed()[3])),
+        "interaction": lambda: (jax.vmap(interaction), (state0, held_fixed()[0])),
+        "integrate": lambda: (jax.vmap(integrate), (state0, *held_fixed())),
         "substep": lambda: (jax.vmap(substep(1)), (state0,)),
     }
 
@@ -139,17 +139,32 @@ def profile(
     repeats: int = 3,
     stages: Sequence[str] = STAGES,
     unrolls: Sequence[int] = (2, 4, 8),
+    exo_dynamics: Sequence[str] = ("planar",),
 ) -> dict:
-    """Time per substep and kernels per substep of each stage (module docstring); plain
-    JSON-able data."""
+    """Time per substep and kernels per substep of each stage (module docstring), for each
+    way of computing the exo's rigid-body terms in turn; plain JSON-able data."""
     unknown = set(stages) - set(STAGES)
     if unknown:
         raise ValueError(f"unknown stage(s) {sorted(unknown)}; choose from {STAGES}")
-    model = physics.CoupledModel()
+    rows = []
+    for mode in exo_dynamics:
+        rows += _profile_one(mode, num_envs, substeps, repeats, stages, unrolls)
+    return {
+        "what": "time and kernels per physics substep, by stage (lehpa_mjx.bench_profile)",
+        "num_envs": num_envs,
+        "substeps": substeps,
+        "results": rows,
+    }
+
+
+def _profile_one(mode: str, num_envs: int, substeps: int, repeats: int, stages, unrolls) -> list[dict]:
+    """`profile`'s rows for one PhysicsConfig.exo_dynamics."""
+    model = physics.CoupledModel(config=physics.PhysicsConfig(exo_dynamics=mode))
     phases = jax.random.uniform(jax.random.key(0), (num_envs,))
     state0 = jax.jit(jax.vmap(model.reset))(phases, jnp.full((num_envs,), 1.0))
     programs = _stage_programs(model, state0, substeps, unrolls)
     rows = []
+    print(f"exo_dynamics={mode}")
     for name, build in programs.items():
         if name not in stages and not name.startswith("substep_unroll"):
             continue
@@ -161,15 +176,18 @@ def profile(
         kernels = {k: v / unroll for k, v in loop_body_kernels(compiled.as_text() or "").items()}
         jax.block_until_ready(compiled(*args))  # a first call outside the timing
         us = bench._median_time(lambda: compiled(*args), repeats) / substeps * 1e6
-        rows.append({"program": name, "us_per_substep": us, "kernels_per_substep": kernels, "compile_s": compile_s})
+        rows.append(
+            {
+                "exo_dynamics": mode,
+                "program": name,
+                "us_per_substep": us,
+                "kernels_per_substep": kernels,
+                "compile_s": compile_s,
+            }
+        )
         print(f"  {name:18s} {us:9.1f} us/substep  {kernels['total']:6.1f} kernels  (compile {compile_s:.1f} s)")
     whole = next((r["us_per_substep"] for r in rows if r["program"] == "substep"), None)
     for r in rows:
         r["share_of_substep"] = r["us_per_substep"] / whole if whole else None
         r["physics_steps_per_s"] = num_envs / r["us_per_substep"] * 1e6 if r["program"].startswith("substep") else None
-    return {
-        "what": "time and kernels per physics substep, by stage (lehpa_mjx.bench_profile)",
-        "num_envs": num_envs,
-        "substeps": substeps,
-        "results": rows,
-    }
+    return rows

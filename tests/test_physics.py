@@ -39,8 +39,9 @@ def _human_qpos(model, root_pos, angles):
     return np.concatenate([np.asarray(root_pos) - model.mj_human.body_pos[1, [0, 2]], np.asarray(angles)])
 
 
-def test_mjx_exo_dynamics_match_c_mujoco(model):
-    """Same MJCF, same applied forces and motor torques: MJX (our step) vs mj_step."""
+def test_exo_dynamics_match_c_mujoco(model):
+    """Same MJCF, same applied forces and motor torques: our step (the closed-form planar
+    exo terms) vs mj_step."""
     m = model.mj_exo
     d = mujoco.MjData(m)
     rng = np.random.default_rng(0)
@@ -54,8 +55,8 @@ def test_mjx_exo_dynamics_match_c_mujoco(model):
     def mjx_run(qpos, qvel):
         def body(c, inputs):
             f, tau = inputs
-            dd, _, _ = model.exo_kinematics(*c)
-            return model.exo_integrate(dd, c[0], c[1], f + model.actuator_qfrc(tau))[:2], None
+            kin = model.exo_kinematics(*c)
+            return model.exo_integrate(kin, c[0], c[1], f + model.actuator_qfrc(tau))[:2], None
 
         return jax.lax.scan(body, (qpos, qvel), (qfrc, torque))[0]
 
@@ -120,7 +121,7 @@ def test_hei_zero_deflection_gives_zero_force(model):
     # The forces at the start of the substep (those reported also hold the implicit
     # dampers' share of the step's velocity change). Foot springs are 5e5 N/m:
     # float32 round-off of ~1 m positions is ~0.05 N.
-    it = model.interaction(state, *model.exo_kinematics(state.exo_qpos, state.exo_qvel))
+    it = model.interaction(state, model.exo_kinematics(state.exo_qpos, state.exo_qvel))
     np.testing.assert_allclose(np.asarray(it.point_force[5 : model.n_hei]), 0.0, atol=0.1)
 
 

@@ -5,9 +5,10 @@ One substep (dt = 0.5 ms), pure and jittable, vmapped over environments:
     the current time (inverse-dynamics joints); its root translation (x, z)
     obeys the centre-of-mass equation  m a_com = sum F_HEI->human + m g,
     with a_com = a_root + d^2/dt^2 c_rel(q_ref(t)) taken analytically;
-  * the exoskeleton (planar root x, z, pitch and six joints) is forward dynamics
-    by MJX: mass matrix and bias forces from MuJoCo, the HEI and ground forces
-    applied through site Jacobians, actuator torques as input;
+  * the exoskeleton (planar root x, z, pitch and six joints) is forward dynamics of
+    its MJCF: mass matrix, bias forces and site Jacobians in closed form for the
+    planar chain (`exo_dynamics.PlanarExo`, tested against MJX's general code), the
+    HEI and ground forces applied through the Jacobians, actuator torques as input;
   * HEI forces are explicit spring-dampers between site pairs (paper Table 2),
     equal and opposite; the 11 reported components are forces on the exo, in
     the exo segment frames;
@@ -44,7 +45,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from lehpa_mjx.sim import constants, contact, gait, hei, model as model_lib
+from lehpa_mjx.sim import constants, contact, exo_dynamics, gait, hei, model as model_lib
 from lehpa_mjx.sim.contact import GroundForces  # also physics.GroundForces, as before
 
 CONTACT_MODES = ("penalty", "mujoco")
@@ -87,10 +88,16 @@ class PhysicsConfig:
     # velocity at the substep's start, like the positions and the human's velocity), 1
     # backward Euler (first order, numerically damped).
     damper_theta: float = 0.5
+    # The exo's rigid-body terms: "planar", closed form (exo_dynamics.PlanarExo) and the
+    # implicit step solved by exo_dynamics.TreeCholesky, or "mjx", MJX's general tree code
+    # and jax.scipy's dense Cholesky (the code before the closed form; its reference).
+    exo_dynamics: str = "planar"
 
     def __post_init__(self):
         if self.contact not in CONTACT_MODES:
             raise ValueError(f"contact={self.contact!r}; choose one of {CONTACT_MODES}")
+        if self.exo_dynamics not in exo_dynamics.EXO_DYNAMICS:
+            raise ValueError(f"exo_dynamics={self.exo_dynamics!r}; choose one of {exo_dynamics.EXO_DYNAMICS}")
         if self.friction_stiffness_n_per_m <= 0 or self.friction_damping_ns_per_m < 0:
             raise ValueError("friction stiffness must be > 0 and damping >= 0")
         if not 0 < self.dt_s <= 0.002:
@@ -144,13 +151,6 @@ class Interaction(NamedTuple):
     human_q: tuple  # reference angles, rates and accelerations (7,) each
 
 
-def _rot_y(angle):
-    """World (x, z) of body axes (x, z) for a rotation `angle` about +y: (..., 2, 2)."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    # columns: body x axis -> (c, -s), body z axis -> (s, c)
-    return jnp.stack([jnp.stack([c, s], -1), jnp.stack([-s, c], -1)], -2)
-
-
 class HumanKinematics:
     """Planar forward kinematics of the human, read from its compiled MjModel."""
 
@@ -186,19 +186,19 @@ class HumanKinematics:
             if p == 0:
                 pos.append(root_pos)
             else:
-                pos.append(pos[p] + _rot_y(phi[p]) @ self.body_pos[b])
+                pos.append(pos[p] + exo_dynamics.rot_y(phi[p]) @ self.body_pos[b])
         return jnp.stack(phi), jnp.stack(pos)
 
     def sites(self, root_pos, angles):
         """World (x, z) of the HEI sites (constants.HEI_SITES order) and the trunk angle."""
         phi, pos = self.bodies(root_pos, angles)
-        rot = _rot_y(phi[self.site_body])
+        rot = exo_dynamics.rot_y(phi[self.site_body])
         return pos[self.site_body] + jnp.einsum("sij,sj->si", rot, self.site_pos), phi[1]
 
     def com_offset(self, angles):
         """Centre of mass relative to the root (hip centre), (2,)."""
         phi, pos = self.bodies(jnp.zeros(2), angles)
-        com = pos[1:] + jnp.einsum("bij,bj->bi", _rot_y(phi[1:]), self.body_ipos[1:])
+        com = pos[1:] + jnp.einsum("bij,bj->bi", exo_dynamics.rot_y(phi[1:]), self.body_ipos[1:])
         return jnp.einsum("b,bi->i", self.body_mass[1:], com) / self.mass_kg
 
     def com_offset_accel(self, q, qd, qdd):
@@ -262,6 +262,9 @@ class CoupledModel:
         self.point_dof_mask = np.array(
             [[m.dof_bodyid[v] in ancestors(b) for v in range(m.nv)] for b in point_bodies], dtype=np.float32
         )
+        if config.exo_dynamics == "planar":
+            self.planar_exo = exo_dynamics.PlanarExo(m, self.point_site_ids)
+            self.tree_solve = exo_dynamics.TreeCholesky(m.dof_parentid)
         self.actuator_dof = np.array([m.jnt_dofadr[m.actuator_trnid[a, 0]] for a in range(m.nu)])
         self.actuator_limit = np.asarray(m.actuator_ctrlrange[:, 1])
         self.pitch_dof = 2
@@ -316,35 +319,30 @@ class CoupledModel:
         return digest.hexdigest()
 
     # --- pieces of a substep ---------------------------------------------------
-    def exo_kinematics(self, qpos, qvel):
-        """MJX position and velocity stage: data with M, bias forces, and point Jacobians."""
-        d = self.mjx_data0.replace(qpos=qpos, qvel=qvel)
-        m = self.mjx_exo
-        d = mjx.kinematics(m, d)
-        d = mjx.com_pos(m, d)
-        d = mjx.crb(m, d)
-        d = mjx.com_vel(m, d)
-        d = mjx.rne(m, d)
-        # Jacobians of the HEI and contact points (as mjx.jac, masks precomputed).
-        points = d.site_xpos[self.point_site_ids]
-        offset = points - d.subtree_com[1]  # cdof is about the com of the root subtree (exo_trunk)
-        cdof = d.cdof  # (nv, 6) rotation, translation
-        jacp = cdof[None, :, 3:] + jnp.cross(cdof[None, :, :3], offset[:, None, :])
-        jacp = jacp * self.point_dof_mask[:, :, None]  # (n_points, nv, 3)
-        return d, points, jacp
+    def exo_kinematics(self, qpos, qvel) -> exo_dynamics.ExoKinematics:
+        """The exo's points (HEI sites, then contact points), their Jacobians, M, the bias
+        forces and the body frames at (qpos, qvel) (config.exo_dynamics decides how)."""
+        if self.config.exo_dynamics == "planar":
+            return self.planar_exo(self.mjx_exo, qpos, qvel)
+        return exo_dynamics.mjx_kinematics(
+            self.mjx_exo, self.mjx_data0, self.point_site_ids, self.point_dof_mask, qpos, qvel
+        )
 
-    def exo_acceleration(self, d, qfrc, damping):
+    def exo_acceleration(self, kin: exo_dynamics.ExoKinematics, qfrc, damping):
         """qacc with the dampers implicit: (M + theta dt D) qacc = qfrc - bias, M and bias
-        from MuJoCo, theta = config.damper_theta."""
-        mass_matrix = mjx.full_m(self.mjx_exo, d) + self.config.damper_theta * self.dt * damping
-        return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(mass_matrix), qfrc - d.qfrc_bias)
+        of `kin`, theta = config.damper_theta; solved by the tree's Cholesky (planar) or
+        jax.scipy's dense one (mjx, as before the closed form)."""
+        mass_matrix = kin.mass_matrix + self.config.damper_theta * self.dt * damping
+        if self.config.exo_dynamics == "planar":
+            return self.tree_solve(mass_matrix, qfrc - kin.bias)
+        return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(mass_matrix), qfrc - kin.bias)
 
-    def exo_integrate(self, d, qpos, qvel, qfrc, damping=None):
+    def exo_integrate(self, kin: exo_dynamics.ExoKinematics, qpos, qvel, qfrc, damping=None):
         """Semi-implicit Euler step of the exo (MuJoCo's Euler integrator; `damping`
-        (nv, nv), default none, is taken implicitly), `d` holding M and the bias
-        forces at (qpos, qvel). Returns (qpos, qvel, qacc)."""
+        (nv, nv), default none, is taken implicitly), `kin` the rigid-body terms at
+        (qpos, qvel). Returns (qpos, qvel, qacc)."""
         damping = jnp.zeros((self.mj_exo.nv,) * 2) if damping is None else damping
-        qacc = self.exo_acceleration(d, qfrc, damping)
+        qacc = self.exo_acceleration(kin, qfrc, damping)
         qvel = qvel + self.dt * qacc
         return qpos + self.dt * qvel, qvel, qacc
 
@@ -376,7 +374,7 @@ class CoupledModel:
         """One-sided knee stops (contact.knee_stop_torque): (torque (2,), damping (2,))."""
         return contact.knee_stop_torque(qpos[self.knee_dofs], qvel[self.knee_dofs])
 
-    def interaction(self, state: PhysicsState, d, points, jacp) -> "Interaction":
+    def interaction(self, state: PhysicsState, kin: exo_dynamics.ExoKinematics) -> "Interaction":
         """HEI, ground and knee-stop forces at the start of a substep, before the implicit
         correction (see `Interaction`)."""
         q, qd, qdd = self.human_joint_motion(state.time_s, state.period_s, state.phase0)
@@ -384,8 +382,7 @@ class CoupledModel:
             self.human.sites, (state.human_root_pos, q), (state.human_root_vel, qd)
         )
         n_hei = self.n_hei
-        pos2 = points[:, [0, 2]]
-        jac2 = jacp[:, :, [0, 2]]  # (n_points, nv, 2)
+        pos2, jac2 = kin.points, kin.point_jac  # (n_points, 2), (n_points, nv, 2)
         vel2 = jnp.einsum("pvk,v->pk", jac2, state.exo_qvel)
         # Linear HEI spring-dampers: force on the exo; the human gets the opposite.
         f_hei = hei.strap_force(
@@ -433,21 +430,21 @@ class CoupledModel:
             human_q=(q, qd, qdd),
         )
 
-    def hei_signals(self, d, point_force, joint_force):
+    def hei_signals(self, kin: exo_dynamics.ExoKinematics, point_force, joint_force):
         """The 11 HEI components (constants.HEI_COMPONENTS) from the forces on the exo:
         back torque, then each interface's force in its exo segment frame."""
-        axes = d.xmat[self.frame_body_ids][:, [0, 2], :][:, :, [0, 2]]  # (5, 2 world, 2 body)
+        axes = kin.body_rot[self.frame_body_ids]  # (5, 2 world, 2 body)
         comps = jnp.einsum("fwb,fw->fb", axes, point_force[:5])  # (5, [n or S, t or V])
         return jnp.concatenate([joint_force[self.pitch_dof][None], comps.reshape(-1)])
 
     def substep(self, state: PhysicsState, torque) -> tuple[PhysicsState, SubstepInfo]:
         """Advance one physics step with the 4 motor torques (N m, ACTION_JOINTS order)."""
-        d, points, jacp = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
-        it = self.interaction(state, d, points, jacp)
+        kin = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
+        it = self.interaction(state, kin)
         qfrc = it.qfrc + self.actuator_qfrc(torque)
         n_hei = self.n_hei
         if self.config.contact == "penalty":
-            exo_qpos, exo_qvel, qacc = self.exo_integrate(d, state.exo_qpos, state.exo_qvel, qfrc, it.damping)
+            exo_qpos, exo_qvel, qacc = self.exo_integrate(kin, state.exo_qpos, state.exo_qvel, qfrc, it.damping)
             damper_dv = self.config.damper_theta * self.dt * qacc  # the dampers' velocity change
             # The forces that acted: the implicit dampers' share of the velocity change removed.
             point_force = it.point_force - it.point_damping * jnp.einsum("pvk,v->pk", it.point_jac, damper_dv)
@@ -475,9 +472,9 @@ class CoupledModel:
             substep=substep,
             time_s=substep.astype(jnp.float32) * self.dt,
         )
-        pos2 = points[:, [0, 2]]
+        pos2 = kin.points
         info = SubstepInfo(
-            hei=self.hei_signals(d, point_force, joint_force),
+            hei=self.hei_signals(kin, point_force, joint_force),
             foot_hei_n=f_hei[5:],
             contact_x=pos2[n_hei:, 0],
             contact_z=pos2[n_hei:, 1],
@@ -494,10 +491,10 @@ class CoupledModel:
         """The 11 HEI components (constants.HEI_COMPONENTS) of a state, before any
         velocity change, and the vertical gap between the two sides of the back
         interface (exo - human, m), from one kinematics pass."""
-        d, points, jacp = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
-        it = self.interaction(state, d, points, jacp)
-        hei = self.hei_signals(d, it.point_force, it.joint_force)
-        return hei, points[0, 2] - it.human_sites[0, 1]
+        kin = self.exo_kinematics(state.exo_qpos, state.exo_qvel)
+        it = self.interaction(state, kin)
+        hei = self.hei_signals(kin, it.point_force, it.joint_force)
+        return hei, kin.points[0, 1] - it.human_sites[0, 1]
 
     def hei_components(self, state: PhysicsState) -> jax.Array:
         """The 11 HEI components (constants.HEI_COMPONENTS) of a state."""
@@ -523,11 +520,12 @@ class CoupledModel:
         q, qd, _ = self.human_joint_motion(jnp.zeros(()), period_s, phase0)
         qpos = jnp.concatenate([jnp.zeros(2), q])
         qvel = jnp.concatenate([jnp.zeros(2), qd])
-        _, points, jacp = self.exo_kinematics(qpos, qvel)
+        kin = self.exo_kinematics(qpos, qvel)
+        points = kin.points
         n_hei = len(self.hei_site_ids)
-        contact_z = points[n_hei:, 2]
+        contact_z = points[n_hei:, 1]
         lowest = jnp.argmin(contact_z)
-        lowest_vel = jnp.einsum("vk,v->k", jacp[n_hei + lowest], qvel)[jnp.array([0, 2])]
+        lowest_vel = jnp.einsum("vk,v->k", kin.point_jac[n_hei + lowest], qvel)
         root_slide = jnp.array([0.0, -contact_z[lowest]])
         root_vel = -lowest_vel
         qpos = qpos.at[:2].set(root_slide)
