@@ -23,9 +23,11 @@ import sys
 
 import jax
 
-from lehpa_mjx import cli, training
+from lehpa_mjx import cli, timeline, training
 from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
+
+timeline.mark_startup("imported")
 
 
 def main(argv=None):
@@ -64,9 +66,11 @@ def main(argv=None):
         eval_cycles=args.eval_cycles,
         checkpoint_every_chunks=args.checkpoint_every_chunks,
     )
+    device = jax.devices()[0].device_kind
+    timeline.mark_startup("device up")
     print(
         f"config {name}: {config.description}; {args.seeds} seeds x {config.td3.num_envs} envs on "
-        f"{jax.devices()[0].device_kind}; budget {args.time_budget_s:.0f} s",
+        f"{device}; budget {args.time_budget_s:.0f} s",
         flush=True,
     )
     command = "python -m lehpa_mjx.experiment " + " ".join(argv if argv is not None else sys.argv[1:])

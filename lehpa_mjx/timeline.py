@@ -1,7 +1,8 @@
 """When each stage of a run happened, in seconds since its process started.
 
-A training run's `timeline.json` (lehpa_mjx.training) lists, in order: the run's clock
-starting (after Python, jax and the device are up), each program's compile finishing
+A training run's `timeline.json` (lehpa_mjx.training) lists, in order: the start-up
+(`mark_startup`: the package imported, the device up, the environment built), the run's
+clock starting, each program's compile finishing
 (in background threads: the init beside the training chunk; the sweeps beside it on an
 accelerator, after it on the CPU), the first training chunk, every evaluation and the
 files written, or a stop before them ("stopped (KeyboardInterrupt)"). Issue 16 times the paper's
@@ -16,6 +17,7 @@ import threading
 import time
 
 _IMPORTED = time.perf_counter()  # the fallback origin where /proc is not there
+_STARTUP: list[dict] = []  # marks from before a run's Timeline exists (`mark_startup`)
 
 
 def process_age_s() -> float:
@@ -29,12 +31,17 @@ def process_age_s() -> float:
         return time.perf_counter() - _IMPORTED
 
 
+def mark_startup(what: str) -> None:
+    """A start-up event of this process (before any run), in every Timeline made after it."""
+    _STARTUP.append({"s": round(process_age_s(), 3), "event": what})
+
+
 class Timeline:
     """Events as (what, seconds since the process started), thread-safe: compiles finish
-    in background threads."""
+    in background threads. `startup`: begin with the process's `mark_startup` events."""
 
-    def __init__(self):
-        self._events: list[dict] = []
+    def __init__(self, startup: bool = False):
+        self._events: list[dict] = list(_STARTUP) if startup else []
         self._lock = threading.Lock()
 
     def mark(self, what: str, **details) -> None:

@@ -454,7 +454,7 @@ def train(
     checkpoints = (
         checkpoint_lib.manager(out_dir / "checkpoints", run.max_checkpoints) if run.checkpoint_every_chunks else None
     )
-    timeline = timeline_lib.Timeline()
+    timeline = timeline_lib.Timeline(startup=True)
     try:
         if not resume and checkpoints is not None:
             _refuse_existing_checkpoints(out_dir)
@@ -638,6 +638,7 @@ def run(
         (out_dir / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
     env = env_lib.ExoEnv(config.env)
     evaluation = selection.PaperEvaluation(env, config, name)
+    timeline_lib.mark_startup("environment built")
     outcome = train(
         env,
         config.td3,

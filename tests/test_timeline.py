@@ -38,3 +38,12 @@ def test_marks_from_futures_and_their_failures(tmp_path):
     assert events[0]["detail"] == 1 and events[0]["s"] <= events[1]["s"] <= events[2]["s"]
     timeline.write(tmp_path / "timeline.json")
     assert '"baseline (failed)"' in (tmp_path / "timeline.json").read_text()
+
+
+def test_a_runs_timeline_begins_with_the_start_up_marks(monkeypatch):
+    monkeypatch.setattr(timeline_lib, "_STARTUP", [])
+    timeline_lib.mark_startup("imported")
+    run, plain = timeline_lib.Timeline(startup=True), timeline_lib.Timeline()
+    run.mark("run clock started")
+    assert [e["event"] for e in run.events] == ["imported", "run clock started"]
+    assert plain.events == []
