@@ -15,6 +15,22 @@ __version__ = "0.1.0"
 # Headless rendering (lehpa_mjx.render) by default: mujoco picks its OpenGL backend when
 # its rendering module is first imported, which importing mjx below already does.
 os.environ.setdefault("MUJOCO_GL", "egl")
+# XLA flags for a GPU backend, read when it starts (after this, unless the caller started
+# one already); a flag already in $XLA_FLAGS is left as the caller set it; the CPU ignores them.
+# Triton gemm off: every matmul is a cuBLAS call, which XLA autotunes in a fraction of the
+# time it spends searching Triton tilings. The paper preset's training chunk compiled in
+# 9.7 s against 47.7 s, training ran at 339 k against 362 k env steps/s (16 384 envs),
+# H200, 2026-12-22 (experiments/results/speed_20261222).
+GPU_XLA_FLAGS = {"--xla_gpu_enable_triton_gemm": "false"}
+
+
+def with_gpu_xla_flags(xla_flags: str) -> str:
+    """`xla_flags` (as $XLA_FLAGS) with each of GPU_XLA_FLAGS that it does not set added."""
+    added = [f"{flag}={value}" for flag, value in GPU_XLA_FLAGS.items() if flag not in xla_flags]
+    return " ".join([xla_flags, *added]).strip()
+
+
+os.environ["XLA_FLAGS"] = with_gpu_xla_flags(os.environ.get("XLA_FLAGS", ""))
 if not cli.verbose_requested():
     # XLA's C++ log lines below FATAL; read once, when jaxlib loads. Level 3, not 2: XLA
     # logs its "Very slow compile?" banner (slow_operation_alarm.cc, no flag turns it off)

@@ -1,8 +1,8 @@
 """When each stage of a run happened, in seconds since its process started.
 
 A training run's `timeline.json` (lehpa_mjx.training) lists, in order: the start-up
-(`mark_startup`: the package imported, the device up, the environment built), the run's
-clock starting, each program's compile finishing
+(`mark_startup`: the package imported, the device up; then the environment built), the
+run's clock starting, each program's compile finishing
 (in background threads: the init beside the training chunk; the sweeps beside it on an
 accelerator, after it on the CPU), the first training chunk, every evaluation and the
 files written, or a stop before them ("stopped (KeyboardInterrupt)"). Issue 16 times the paper's

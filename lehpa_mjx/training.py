@@ -444,17 +444,18 @@ def train(
     resume_step: Optional[int] = None,
     progress: bool = True,
     on_chunk=None,
+    timeline: Optional[timeline_lib.Timeline] = None,
 ) -> Outcome:
     """The host loop (module docstring) for any Brax-API env. `evaluation`: the periodic
     evaluation (lehpa_mjx.eval.selection.PaperEvaluation) or None; `on_chunk(env_steps)`
     after each chunk's log row (tests use it to interrupt). Outcome.timeline holds when each
-    stage happened."""
+    stage happened (`timeline`, where given, is the one to go on with)."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     checkpoints = (
         checkpoint_lib.manager(out_dir / "checkpoints", run.max_checkpoints) if run.checkpoint_every_chunks else None
     )
-    timeline = timeline_lib.Timeline(startup=True)
+    timeline = timeline or timeline_lib.Timeline(startup=True)
     try:
         if not resume and checkpoints is not None:
             _refuse_existing_checkpoints(out_dir)
@@ -584,6 +585,8 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
     """Runs chunks until the budget is spent; returns why it stopped."""
     log, scalars, bar = logs
     while not _done(run, clock, session.env_steps):
+        if not session.trained:  # the host loop's set-up is done (its share of the start-up)
+            session.timeline.mark("first training chunk started")
         t0 = time.perf_counter()
         session.state, metrics = compiled_chunk.result()(session.state)
         metrics = jax.device_get(metrics)
@@ -636,9 +639,10 @@ def run(
     _write_config(out_dir / "config.json", config, resume)
     if not resume or not (out_dir / "command.txt").exists():
         (out_dir / "command.txt").write_text((command or " ".join(sys.argv)) + "\n")
+    timeline = timeline_lib.Timeline(startup=True)
     env = env_lib.ExoEnv(config.env)
     evaluation = selection.PaperEvaluation(env, config, name)
-    timeline_lib.mark_startup("environment built")
+    timeline.mark("environment built")
     outcome = train(
         env,
         config.td3,
@@ -648,6 +652,7 @@ def run(
         resume=resume,
         resume_step=resume_step,
         progress=progress,
+        timeline=timeline,
     )
     with cli.interrupt_deferred("writing the results"):  # a Ctrl-C now would lose the run
         summary = evaluation.finish(out_dir, outcome)

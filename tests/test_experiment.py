@@ -137,12 +137,16 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
     # from the process start (before the run's clock, which curve.csv counts from).
     events = json.loads((tmp_path / "timeline.json").read_text())["events"]
     names = [e["event"] for e in events]
-    assert names[0] == "run clock started" and names[-1] == "results written"
+    assert names[-1] == "results written"
+    assert names.index("environment built") < names.index("run clock started")
     for stage in (
+        "environment built",
+        "run clock started",
         "training chunk compiled",
         "init compiled and run",
         "evaluation sweep compiled",
         "passive/oracle sweep compiled and run",
+        "first training chunk started",
         "first training chunk done",
         "final evaluation",
     ):

@@ -162,7 +162,8 @@ def test_ctrl_c_while_compiling_exits_at_once(tmp_path):
     assert "nothing to save" in err and "Traceback" not in err
     # How far the cold start got is kept (the GPU run of 2026-12-21 stopped inside its compile).
     events = [e["event"] for e in json.loads((tmp_path / "run" / "timeline.json").read_text())["events"]]
-    assert events[0] == "run clock started" and events[-1] == "stopped (KeyboardInterrupt)"
+    assert events[:4] == ["imported", "device up", "environment built", "run clock started"]
+    assert events[-1] == "stopped (KeyboardInterrupt)"
 
 
 @pytest.mark.parametrize(
@@ -221,3 +222,16 @@ def test_ctrl_c_while_writing_results_is_deferred(capsys):
     with pytest.raises(KeyboardInterrupt):  # and Ctrl-C works again after it
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.2)
+
+
+def test_gpu_xla_flags_are_added_unless_the_caller_set_them():
+    import lehpa_mjx
+
+    assert lehpa_mjx.with_gpu_xla_flags("") == "--xla_gpu_enable_triton_gemm=false"
+    assert (
+        lehpa_mjx.with_gpu_xla_flags("--xla_dump_to=/tmp/d")
+        == "--xla_dump_to=/tmp/d --xla_gpu_enable_triton_gemm=false"
+    )
+    mine = "--xla_gpu_enable_triton_gemm=true --xla_dump_to=/tmp/d"
+    assert lehpa_mjx.with_gpu_xla_flags(mine) == mine
+    assert "--xla_gpu_enable_triton_gemm" in os.environ["XLA_FLAGS"]  # set when the package was imported
