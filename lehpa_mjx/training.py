@@ -585,8 +585,8 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
     """Runs chunks until the budget is spent; returns why it stopped."""
     log, scalars, bar = logs
     while not _done(run, clock, session.env_steps):
-        if not session.trained:  # the host loop's set-up is done (its share of the start-up)
-            session.timeline.mark("first training chunk started")
+        if not session.trained:  # the loop is set up; the first chunk (or its compile) is next
+            session.timeline.mark("host loop ready")
         t0 = time.perf_counter()
         session.state, metrics = compiled_chunk.result()(session.state)
         metrics = jax.device_get(metrics)

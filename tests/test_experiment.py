@@ -146,7 +146,7 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
         "init compiled and run",
         "evaluation sweep compiled",
         "passive/oracle sweep compiled and run",
-        "first training chunk started",
+        "host loop ready",
         "first training chunk done",
         "final evaluation",
     ):
