@@ -101,11 +101,12 @@ class PlanarExo:
             p = self.parent[b]
             link = rot_y(phi[p]) @ body_pos[b]
             o = origin[p] + link
-            for v in self.body_dofs[b]:  # slides (world axes: their parent is the world)
+            hinges = [v for v in self.body_dofs[b] if self.hinge_sign[v] != 0]
+            slides = [v for v in self.body_dofs[b] if self.hinge_sign[v] == 0]
+            for v in slides:  # along world axes: a slide's parent is the world (_check_planar)
                 o = o + jnp.asarray(self.slide_axis[v]) * qpos[v]
-            hinge = [v for v in self.body_dofs[b] if self.hinge_sign[v] != 0]
-            phi.append(phi[p] + sum((self.hinge_sign[v] * qpos[v] for v in hinge), jnp.zeros(())))
-            omega.append(omega[p] + sum((self.hinge_sign[v] * qvel[v] for v in hinge), jnp.zeros(())))
+            phi.append(phi[p] + sum((self.hinge_sign[v] * qpos[v] for v in hinges), jnp.zeros(())))
+            omega.append(omega[p] + sum((self.hinge_sign[v] * qvel[v] for v in hinges), jnp.zeros(())))
             origin.append(o)
             accel.append(accel[p] - omega[p] ** 2 * link)
         return jnp.stack(phi), jnp.stack(omega), jnp.stack(origin), jnp.stack(accel)
