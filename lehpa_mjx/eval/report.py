@@ -10,8 +10,6 @@ import math
 import pathlib
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.patches import Patch
 
 from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import metrics
@@ -164,6 +162,9 @@ def plot_rms_interface(out_path, summary, interface, title):
     speeds, terminated = summary["speeds_kmh"], summary["terminated"]
     x = np.arange(len(speeds))
     width = 0.38
+    from matplotlib.figure import Figure  # here, not at import: 0.8 s a run's start need not pay
+    from matplotlib.patches import Patch
+
     fig = Figure(figsize=(3.6 * len(names), 3.6), layout="constrained")
     axes = fig.subplots(1, len(names), squeeze=False)[0]
     for ax, name in zip(axes, names):
@@ -203,6 +204,8 @@ def plot_ratios(out_path, summary):
     panels.append(("this policy: left leg", metrics.LEFT_COMPONENTS, "policy"))
     colors = {n: f"C{k}" for k, n in enumerate(metrics.TABLE4_COMPONENTS)}
     colors.update({n: colors[metrics.LEFT_TO_RIGHT[n]] for n in metrics.LEFT_COMPONENTS})
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(4.4 * len(panels), 4.8), layout="constrained")
     axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)[0]
     for ax, (title, names, source) in zip(axes, panels):
@@ -242,6 +245,8 @@ def plot_hei_over_cycle(out_path, phase, forces_by_controller):
     slots = {0: (0, 0), 1: (0, 1), 2: (0, 2)}
     slots.update({k: (1, k - 3) for k in range(3, 7)})
     slots.update({k: (2, k - 7) for k in range(7, 11)})
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(13, 8), layout="constrained")
     axes = fig.subplots(3, 4, sharex=True)
     handles = []
@@ -282,6 +287,8 @@ def plot_joint_angles_over_cycle(out_path, phase, exo_angles, human_angles, join
         raise ValueError(f"angles must be (n_samples, {n}), got {exo.shape} and {human.shape}")
     ncols = 2 if n % 3 and not n % 2 else min(n, 3)  # 4 joints: 2 x 2; 6: 2 x 3
     nrows = -(-n // ncols)
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(4.2 * ncols, 3.0 * nrows), layout="constrained")
     axes = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, squeeze=False)).ravel()
     for k, name in enumerate(joint_names):
