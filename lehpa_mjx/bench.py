@@ -53,13 +53,16 @@ def _median_time(fn, repeats: int, after_each=lambda: None) -> float:
 
 
 def bench_physics(
-    env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, repeats: int = 3, exo_dynamics=("planar",)
+    env_counts=(1024, 4096, 16384, 65536), substeps: int = 400, repeats: int = 3, exo_dynamics_modes=("planar",)
 ) -> dict:
     results = []
-    runs = [(mode, n) for mode in exo_dynamics for n in env_counts]
+    models = {
+        mode: physics.CoupledModel(config=physics.PhysicsConfig(exo_dynamics=mode)) for mode in exo_dynamics_modes
+    }
+    runs = [(mode, n) for mode in exo_dynamics_modes for n in env_counts]
     with progress_lib.bar(len(runs) * repeats, "physics benchmark", "call") as bar:
         for mode, n in runs:
-            model = physics.CoupledModel(config=physics.PhysicsConfig(exo_dynamics=mode))
+            model = models[mode]
             key = jax.random.key(n)
             phases = jax.random.uniform(key, (n,))
             periods = jnp.full((n,), 1.0)
@@ -197,7 +200,7 @@ def main(argv=None):
             args.substeps or 200,
             args.repeats,
             unrolls=args.unrolls,
-            exo_dynamics=args.exo_dynamics,
+            exo_dynamics_modes=args.exo_dynamics,
         )
     else:
         from lehpa_mjx import bench_train

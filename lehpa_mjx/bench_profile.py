@@ -139,7 +139,7 @@ def profile(
     repeats: int = 3,
     stages: Sequence[str] = STAGES,
     unrolls: Sequence[int] = (2, 4, 8),
-    exo_dynamics: Sequence[str] = ("planar",),
+    exo_dynamics_modes: Sequence[str] = ("planar",),
 ) -> dict:
     """Time per substep and kernels per substep of each stage (module docstring), for each
     way of computing the exo's rigid-body terms in turn; plain JSON-able data."""
@@ -147,7 +147,7 @@ def profile(
     if unknown:
         raise ValueError(f"unknown stage(s) {sorted(unknown)}; choose from {STAGES}")
     rows = []
-    for mode in exo_dynamics:
+    for mode in exo_dynamics_modes:
         rows += _profile_one(mode, num_envs, substeps, repeats, stages, unrolls)
     return {
         "what": "time and kernels per physics substep, by stage (lehpa_mjx.bench_profile)",

@@ -57,6 +57,17 @@ def _perp(r):
     return jnp.stack([r[..., 1], -r[..., 0]], -1)
 
 
+def dofs_moving(m: mujoco.MjModel) -> np.ndarray:
+    """(nbody, nv) float32: 1 where dof v moves body b (a dof of b or of an ancestor)."""
+    moves = np.zeros((m.nbody, m.nv), np.float32)
+    for b in range(1, m.nbody):
+        a = b
+        while a > 0:
+            moves[b, m.dof_bodyid == a] = 1.0
+            a = m.body_parentid[a]
+    return moves
+
+
 class PlanarExo:
     """Closed-form rigid-body terms of a planar exo model (module docstring). The tree's
     structure is read once from `mj_model` (host constants); every numeric field comes
@@ -79,17 +90,10 @@ class PlanarExo:
                 self.hinge_sign[v] = m.jnt_axis[j, 1]
             else:
                 self.slide_axis[v] = m.jnt_axis[j, [0, 2]]
-        # Each body's dofs (in joint order) and, per body, which dofs move it.
-        self.body_dofs = [np.flatnonzero(self.dof_body == b) for b in range(m.nbody)]
-        moves = np.zeros((m.nbody, m.nv), np.float32)
-        for b in range(1, m.nbody):
-            a = b
-            while a > 0:
-                moves[b, self.body_dofs[a]] = 1.0
-                a = self.parent[a]
-        self.body_moved_by = moves  # (nbody, nv)
+        self.body_dofs = [np.flatnonzero(self.dof_body == b) for b in range(m.nbody)]  # in joint order
+        self.body_moved_by = dofs_moving(m)  # (nbody, nv)
         # The angular Jacobian of each body (constant: world pitch is linear in q).
-        self.body_ang_jac = moves * self.hinge_sign  # (nbody, nv)
+        self.body_ang_jac = self.body_moved_by * self.hinge_sign  # (nbody, nv)
 
     def _chain(self, m: mjx.Model, qpos, qvel):
         """World pitch, pitch rate, origin and velocity-product acceleration (qacc = 0)

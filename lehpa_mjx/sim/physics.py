@@ -255,13 +255,8 @@ class CoupledModel:
         self.frame_body_ids = np.array(
             [body(n) for n in ("exo_trunk", "exo_thigh_r", "exo_shank_r", "exo_thigh_l", "exo_shank_l")]
         )
-        # dof_mask[p, v]: dof v moves point p (its body or an ancestor), for the Jacobians.
-        ancestors: Callable[[int], set[int]]
-        ancestors = lambda b: {b} | (ancestors(m.body_parentid[b]) if b > 0 else set())
-        point_bodies = m.site_bodyid[self.point_site_ids]
-        self.point_dof_mask = np.array(
-            [[m.dof_bodyid[v] in ancestors(b) for v in range(m.nv)] for b in point_bodies], dtype=np.float32
-        )
+        # point_dof_mask[p, v]: dof v moves point p (its body or an ancestor), for MJX's Jacobians.
+        self.point_dof_mask = exo_dynamics.dofs_moving(m)[m.site_bodyid[self.point_site_ids]]
         if config.exo_dynamics == "planar":
             self.planar_exo = exo_dynamics.PlanarExo(m, self.point_site_ids)
             self.tree_solve = exo_dynamics.TreeCholesky(m.dof_parentid)
