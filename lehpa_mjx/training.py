@@ -473,10 +473,16 @@ def train(
             # accelerator's host has cores to spare for XLA's compiles, and there the first
             # evaluation waits on the slowest program instead (robust's came at 114 s with
             # all at once, at 350 s with the sweeps after the chunk: H100 then H200,
-            # 2026-12-15/21): they start once the chunk is traced, so that their tracing
-            # does not hold up the chunk's.
+            # 2026-12-15/21). There the evaluation sweep starts once the chunk is traced, so
+            # that its tracing does not hold up the chunk's, and the baseline at once: it
+            # must also run before the first evaluation, and on the device it runs while
+            # the chunk compiles (it started after the chunk's trace, and was the last
+            # program ready, 15 s after the chunk: H200, 2026-12-22).
             after = compiled_chunk if on_cpu else chunk.traced
-            for what, future in evaluation.compile(programs.abstract_state, resume, after=after).items():
+            started = evaluation.compile(
+                programs.abstract_state, resume, after=after, baseline_after=compiled_chunk if on_cpu else None
+            )
+            for what, future in started.items():
                 timeline.mark_when_done(future, what)
         print(
             "compiling the training step"
@@ -589,6 +595,8 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
             session.timeline.mark("host loop ready")
         t0 = time.perf_counter()
         session.state, metrics = compiled_chunk.result()(session.state)
+        if not session.trained:  # dispatched: what is left is the device's run of it
+            session.timeline.mark("first training chunk dispatched")
         metrics = jax.device_get(metrics)
         if not session.trained:
             session.timeline.mark("first training chunk done", env_steps=int(metrics["iteration"][0]) * config.num_envs)

@@ -45,6 +45,21 @@ def test_report_has_every_key_and_figure(oracle_report):
     assert report["global_ratio"] == pytest.approx(report["oracle_global_ratio"])
 
 
+def test_training_baseline_is_the_sweep_passive_and_oracle(oracle_report):
+    """The lean passive/oracle program of evaluations during training (one scan, no
+    per-substep records) gives the eval command's RMS and terminations (to float32's
+    rounding over 10 000 substeps fused otherwise: up to 1.2e-4 relative seen, in F_tRS)."""
+    import jax
+
+    _, report = oracle_report
+    baseline = jax.device_get(jax.jit(protocol.make_baseline_sweep(cycles=2))())
+    for i, name in enumerate(constants.HEI_COMPONENTS):
+        c = report["components"][name]
+        np.testing.assert_allclose(baseline.passive_rms[:, i], c["rms_passive"], rtol=5e-4, err_msg=name)
+        np.testing.assert_allclose(baseline.oracle_rms[:, i], c["rms_policy"], rtol=5e-4, err_msg=name)
+    assert baseline.oracle_terminated.tolist() == report["terminated"]
+
+
 def test_passive_against_itself_is_one(tmp_path):
     # --cycles 2 as the oracle's run: the same sweep program (compilation cache)
     assert eval_cli.main(["--policy", "passive", "--cycles", "2", "--out", str(tmp_path)]) == 0

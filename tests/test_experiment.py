@@ -147,6 +147,7 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
         "evaluation sweep compiled",
         "passive/oracle sweep compiled and run",
         "host loop ready",
+        "first training chunk dispatched",
         "first training chunk done",
         "final evaluation",
     ):

@@ -19,7 +19,7 @@ runs beside them in the same program.
 """
 
 import dataclasses
-from typing import Callable, NamedTuple, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -88,24 +88,27 @@ class _StepRecord(NamedTuple):
     time_s: jax.Array  # ()
 
 
+def _step_record(env, s) -> _StepRecord:
+    """What the sweep keeps of the policy step that ended in env state `s`."""
+    phys = s.pipeline_state.physics
+    recorded = "hei_substeps" in s.info
+    return _StepRecord(
+        s.info["hei_sq_mean"],
+        s.info["hei_substeps"] if recorded else s.obs[len(constants.EXO_SIGNALS) : len(constants.OBSERVATION_NAMES)],
+        s.info["grf_substeps"] if recorded else jnp.zeros((0,)),
+        s.metrics["termination"],
+        phys.exo_qpos[env.joint_dof],
+        env.human_angles(s.pipeline_state)[env_lib.HUMAN_ANGLE_INDEX],
+        phys.time_s,
+    )
+
+
 def rollout(env, action_fn, state, n_steps: int) -> tuple:
     """(final state, _StepRecord with a leading step axis) of `n_steps` policy steps."""
 
     def body(s, _):
         s = env.step(s, action_fn(s))
-        phys = s.pipeline_state.physics
-        recorded = "hei_substeps" in s.info
-        return s, _StepRecord(
-            s.info["hei_sq_mean"],
-            s.info["hei_substeps"]
-            if recorded
-            else s.obs[len(constants.EXO_SIGNALS) : len(constants.OBSERVATION_NAMES)],
-            s.info["grf_substeps"] if recorded else jnp.zeros((0,)),
-            s.metrics["termination"],
-            phys.exo_qpos[env.joint_dof],
-            env.human_angles(s.pipeline_state)[env_lib.HUMAN_ANGLE_INDEX],
-            phys.time_s,
-        )
+        return s, _step_record(env, s)
 
     return jax.lax.scan(body, state, None, length=n_steps)
 
@@ -221,6 +224,12 @@ def run_sweep(
     )
 
 
+def _window_result(out: _StepRecord, plan: _Plan):
+    """(RMS (..., n_speeds, 11) Eq. (6), terminated (..., n_speeds)) of a lean sweep's records."""
+    terminated = jnp.any((out.termination > 0) & plan.alive_window, axis=-1)
+    return _rms_in_window(out.hei_sq_mean, plan.measured), terminated
+
+
 def make_policy_sweep(
     policy_apply: Callable,
     env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
@@ -232,8 +241,8 @@ def make_policy_sweep(
     """The policy part of `run_sweep` as a pure function of the policy's parameters, for
     evaluations during training (one compile; vmap it over seeds):
     `sweep(params) -> (rms (n_speeds, 11), terminated (n_speeds,) bool)` of
-    `policy_apply(params, obs (n_obs,)) -> action (4,)`. Divide by `run_sweep(None).rms[0]`
-    (passive, the same starts) for the ratios of Eq. (7)."""
+    `policy_apply(params, obs (n_obs,)) -> action (4,)`. Divide by the passive RMS of
+    `make_baseline_sweep` (or `run_sweep(None).rms[0]`: the same starts) for Eq. (7)."""
     pd_env = _pd_env(env_config, model)
     plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
 
@@ -241,9 +250,50 @@ def make_policy_sweep(
         def one_speed(state):
             return rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)[1]
 
-        out = jax.vmap(one_speed)(_start_states(pd_env, plan))
-        terminated = jnp.any((out.termination > 0) & plan.alive_window, axis=-1)
-        return _rms_in_window(out.hei_sq_mean, plan.measured), terminated
+        return _window_result(jax.vmap(one_speed)(_start_states(pd_env, plan)), plan)
+
+    return sweep
+
+
+class Baseline(NamedTuple):
+    """Passive mode and the oracle on the sweep (host or device arrays)."""
+
+    passive_rms: Any  # (n_speeds, 11) Eq. (6)
+    oracle_rms: Any  # (n_speeds, 11)
+    oracle_terminated: Any  # (n_speeds,) bool
+
+
+def make_baseline_sweep(
+    env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    cycles: int = constants.EVAL_CYCLES,
+    warmup_cycles: int = 1,
+    model=None,
+) -> Callable[[], Baseline]:
+    """The passive and oracle part of `run_sweep` as one pure function of nothing, for the
+    ratios of evaluations during training: RMS and terminations only (no per-substep
+    records, one scan on the device instead of run_sweep's host-driven chunks), passive and
+    oracle stepped side by side in the same loop, so that its run takes one controller's
+    time on an accelerator."""
+    pd_env = _pd_env(env_config, model)
+    passive_env = env_lib.ExoEnv(_sweep_config(env_config, "passive", False), pd_env.model)
+    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
+    step = lambda env, action_fn: jax.vmap(lambda s: env.step(s, action_fn(s)))  # over speeds
+
+    def sweep() -> Baseline:
+        def body(states, _):
+            passive, oracle = states
+            passive = step(passive_env, passive_env.passive_policy)(passive)
+            oracle = step(pd_env, pd_env.oracle_policy)(oracle)
+            record = lambda env, s: jax.vmap(lambda x: _step_record(env, x))(s)
+            return (passive, oracle), (record(passive_env, passive), record(pd_env, oracle))
+
+        starts = (_start_states(passive_env, plan), _start_states(pd_env, plan))
+        _, (passive_out, oracle_out) = jax.lax.scan(body, starts, None, length=plan.n_steps)
+        step_last = lambda tree: jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), tree)  # (speed, step, ...)
+        passive_rms, _ = _window_result(step_last(passive_out), plan)
+        oracle_rms, oracle_terminated = _window_result(step_last(oracle_out), plan)
+        return Baseline(passive_rms, oracle_rms, oracle_terminated)
 
     return sweep
 

@@ -184,12 +184,13 @@ class PaperEvaluation:
         self.compiled: Optional[concurrent.futures.Future] = None  # of the compiled sweep
 
     # --- lehpa_mjx.training's hooks ---------------------------------------------------
-    def compile(self, abstract_state, resume: bool, after=None) -> dict[str, concurrent.futures.Future]:
-        """Starts the sweep's compile in the background, and the passive/oracle baseline
-        but where a resume may bring it (`restore`), each once the future `after` (the
-        training chunk's compile) is done: they would otherwise compete with it for the
-        cores and Python's lock, and training starts with the chunk. Returns the futures
-        by what they do."""
+    def compile(
+        self, abstract_state, resume: bool, after=None, baseline_after=None
+    ) -> dict[str, concurrent.futures.Future]:
+        """Starts the sweep's compile in the background once the future `after` is done, and
+        the passive/oracle baseline (but where a resume may bring it, `restore`) once
+        `baseline_after` is: the caller orders them against the training chunk's trace and
+        compile (lehpa_mjx.training). Returns the futures by what they do."""
         abstract = _policy_params(abstract_state)
         env_key = self.env.program_key() if self.config.run.devices == 1 else None  # as training's
         key = None if env_key is None else repr((env_key, self.config.td3, self.seeds, self.cycles))
@@ -198,25 +199,31 @@ class PaperEvaluation:
         )
         started = {"evaluation sweep compiled": self.compiled}
         if not resume:
-            self.baseline = self._start_baseline(after, None if env_key is None else repr((env_key, self.cycles)))
+            baseline_key = None if env_key is None else repr((env_key, self.cycles))
+            self.baseline = self._start_baseline(baseline_after, baseline_key)
             started["passive/oracle sweep compiled and run"] = self.baseline
         return started
 
     def _start_baseline(self, after=None, key: Optional[str] = None):
-        """A future of (passive RMS, oracle RMS, oracle terminated), numpy; kept in the
-        compilation cache under `key` (compile_cache.computed) where one is given."""
+        """A future of the passive/oracle Baseline (numpy), once `after` (if any) is done;
+        kept in the compilation cache under `key` (compile_cache.computed) where one is given."""
+        sweep = protocol.make_baseline_sweep(self.config.env, cycles=self.cycles, model=self.env.model)
 
-        def sweep():
-            out = protocol.run_sweep(None, self.config.env, cycles=self.cycles, model=self.env.model)
-            return np.asarray(out.rms[0]), np.asarray(out.rms[1]), np.asarray(out.terminated[1])
+        def compute():  # jit's persistent cache keeps the program; `computed` its result
+            return tuple(np.asarray(x) for x in jax.device_get(jax.jit(sweep)()))
 
-        return cli.in_background(_after(after, lambda: compile_cache.computed("baseline", key, sweep)))
+        return cli.in_background(_after(after, lambda: compile_cache.computed("baseline", key, compute)))
 
     def open_log(
         self, out_dir: pathlib.Path, clock, keep_until_env_steps: Optional[int], scalars: tensorboard_log.ScalarLog
     ) -> None:
-        """curve.csv (kept up to a resume's checkpoint) and the loop's TensorBoard writer."""
+        """curve.csv (kept up to a resume's checkpoint) and the loop's TensorBoard writer.
+        A fresh run's first evaluation by time comes eval_every_s into training, not on the
+        untrained policy (lambda* 5.4 for the paper preset, 2.6 s of an H200's time that
+        the first 30 s could not spare)."""
         self.out_dir, self.clock, self.scalars = out_dir, clock, scalars
+        if self.last_wall == -math.inf:
+            self.last_wall = clock()
         self.curve = training.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS, keep_until_env_steps)
 
     def due(self, chunks: int, wall: float, run) -> bool:
