@@ -2,6 +2,7 @@
 resumed run equals a straight one, checkpoints (corrupt, chosen, cadence), NaN, configs."""
 
 import csv
+import dataclasses
 import json
 import shutil
 
@@ -76,6 +77,27 @@ def test_one_seed_is_the_unbatched_learner(straight_run):
         if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
             x, y = jax.random.key_data(x), jax.random.key_data(y)
         np.testing.assert_allclose(np.asarray(y)[0], np.asarray(x), rtol=2e-5, atol=1e-6)
+
+
+def test_each_of_two_vmapped_seeds_is_its_one_seed_run(straight_run):
+    """Seed k of the loop's vmapped seeds computes what a one-seed run from seed + k does
+    (one seed runs unbatched: training.over_seeds)."""
+    env, config, _, straight = straight_run
+    programs = training.make_programs(env, config, _run_config(seeds=2))
+    state = programs.compile_init().result()
+    chunk = programs.compile_chunk(CHUNK).compiled.result()
+    for _ in range(3):
+        state, _ = chunk(state)
+    second = training.make_programs(env, dataclasses.replace(config, seed=config.seed + 1), _run_config())
+    other = second.compile_init().result()
+    other_chunk = second.compile_chunk(CHUNK).compiled.result()
+    for _ in range(3):
+        other, _ = other_chunk(other)
+    for k, one_seed in enumerate((straight, other)):
+        for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(one_seed), strict=True):
+            if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+                x, y = jax.random.key_data(x), jax.random.key_data(y)
+            np.testing.assert_allclose(np.asarray(x)[k], np.asarray(y)[0], rtol=2e-5, atol=1e-6)
 
 
 def test_interrupt_then_resume_continues_exactly(tmp_path, straight_run):
