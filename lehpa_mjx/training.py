@@ -253,8 +253,11 @@ def _seeded(sharding: NamedSharding) -> NamedSharding:
 def over_seeds(fn, seeds: int, in_axes=0):
     """`fn` vmapped over a leading seed axis of its arguments (those `in_axes` maps) and
     results. One seed is the same program unbatched, its axis dropped and added back: the
-    paper preset's chunk then traces in 4.3 s against 7.0 s (2-core CPU, 2026-12-22), as
-    vmap's batching re-traces every scan body of the step and the updates."""
+    paper preset's chunk then traces in 4.3 s against 7.0 s, as vmap's batching re-traces
+    every scan body of the step and the updates; and the learner's lax.conds (warm-up,
+    delayed actor update, resets) stay conditionals, which vmap turns into selects that
+    compute both branches: best_cpu's chunk ran 401 against 317 env steps/s after the
+    warm-up, 3 x faster during it (2-core CPU, 2026-12-22)."""
     if seeds > 1:
         return jax.vmap(fn, in_axes=in_axes)
     axes = in_axes if isinstance(in_axes, tuple) else None
