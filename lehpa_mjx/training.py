@@ -260,10 +260,9 @@ def over_seeds(fn, seeds: int, in_axes=0):
     warm-up, 3 x faster during it (2-core CPU, 2026-12-22)."""
     if seeds > 1:
         return jax.vmap(fn, in_axes=in_axes)
-    axes = in_axes if isinstance(in_axes, tuple) else None
 
     def one_seed(*args):
-        mapped = axes if axes is not None else (0,) * len(args)
+        mapped = in_axes if isinstance(in_axes, tuple) else (in_axes,) * len(args)
         inner = [jax.tree.map(lambda x: x[0], a) if ax == 0 else a for a, ax in zip(args, mapped, strict=True)]
         return jax.tree.map(lambda x: x[None], fn(*inner))
 

@@ -125,6 +125,11 @@ def _pd_env(env_config, model=None, record_substep_hei=False):
     return env_lib.ExoEnv(_sweep_config(env_config, "pd", record_substep_hei), model)
 
 
+def _passive_env(env_config, model, record_substep_hei=False):
+    """Passive mode on the same model as the PD controllers' env."""
+    return env_lib.ExoEnv(_sweep_config(env_config, "passive", record_substep_hei), model)
+
+
 def _start_states(env, plan: _Plan):
     """Phase 0 (right heel strike) at each speed's period: (n_speeds,) env states."""
     return jax.vmap(env.reset_to)(jnp.zeros(len(plan.periods)), jnp.asarray(plan.periods, jnp.float32))
@@ -151,7 +156,7 @@ def run_sweep(
     names policy_fn and all it closes over (an export manifest's hash), so that the sweep's
     traced program is kept (lehpa_mjx.compile_cache) as passive/oracle's is."""
     pd_env = _pd_env(env_config, model, record_substep_hei=True)
-    passive_env = env_lib.ExoEnv(_sweep_config(env_config, "passive", True), pd_env.model)
+    passive_env = _passive_env(env_config, pd_env.model, record_substep_hei=True)
     plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
 
     names = ["passive", "oracle"] + (["policy"] if policy_fn is not None else [])
@@ -276,16 +281,16 @@ def make_baseline_sweep(
     oracle stepped side by side in the same loop, so that its run takes one controller's
     time on an accelerator."""
     pd_env = _pd_env(env_config, model)
-    passive_env = env_lib.ExoEnv(_sweep_config(env_config, "passive", False), pd_env.model)
+    passive_env = _passive_env(env_config, pd_env.model)
     plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
     step = lambda env, action_fn: jax.vmap(lambda s: env.step(s, action_fn(s)))  # over speeds
+    record = lambda env, states: jax.vmap(lambda s: _step_record(env, s))(states)
 
     def sweep() -> Baseline:
         def body(states, _):
             passive, oracle = states
             passive = step(passive_env, passive_env.passive_policy)(passive)
             oracle = step(pd_env, pd_env.oracle_policy)(oracle)
-            record = lambda env, s: jax.vmap(lambda x: _step_record(env, x))(s)
             return (passive, oracle), (record(passive_env, passive), record(pd_env, oracle))
 
         starts = (_start_states(passive_env, plan), _start_states(pd_env, plan))
