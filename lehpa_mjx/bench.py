@@ -117,7 +117,8 @@ def bench_compile(config_names=("cpu", "paper")) -> dict:
         row["chunk_compile_s"] = time.perf_counter() - start
         start = time.perf_counter()
         evaluation = selection.PaperEvaluation(env, config, name)
-        lowered = evaluation.sweep.lower(evaluation.abstract_selected(programs.abstract_state))
+        lowered = evaluation.trace(programs.abstract_state).lowered
+        row["sweep_on"] = "host" if evaluation.on_host else "device"
         row["sweep_trace_s"] = time.perf_counter() - start
         start = time.perf_counter()
         lowered.compile()

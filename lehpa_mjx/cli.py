@@ -107,6 +107,19 @@ def in_background(fn, *args, **kwargs):
     return future
 
 
+def after(first, fn):
+    """fn, to run once the future `first` (if any) is done, whatever its outcome (its own
+    waiter sees that): `in_background(after(f, fn))` starts fn when f is done."""
+    import concurrent.futures
+
+    def run():
+        if first is not None:
+            concurrent.futures.wait([first])
+        return fn()
+
+    return run
+
+
 @contextlib.contextmanager
 def interrupt_deferred(what: str):
     """Ctrl-C (SIGINT) inside the block is noted, not raised: the block (writing a run's

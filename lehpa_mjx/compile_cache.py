@@ -117,7 +117,7 @@ def traced_dir() -> Optional[pathlib.Path]:
     return pathlib.Path(directory) / TRACED_SUBDIR if on else None
 
 
-def trace(fn, *args, name: str, key: Optional[str], donate: bool = False) -> Traced:
+def trace(fn, *args, name: str, key: Optional[str], donate: bool = False, platforms=None) -> Traced:
     """`fn` (a function of pytrees) traced and lowered for `args` (arrays or
     ShapeDtypeStructs, with their shardings), its traced program read from or kept in
     `traced_dir()`.
@@ -125,7 +125,9 @@ def trace(fn, *args, name: str, key: Optional[str], donate: bool = False) -> Tra
     `key` must name everything the trace depends on besides the package's code, the
     libraries and the arguments' shapes (configs, model fingerprints). With None, the
     cache off, or the key-reuse checker on (it checks while tracing), `fn` is traced as
-    usual. `donate`: the arguments' buffers are donated to the call."""
+    usual. `donate`: the arguments' buffers are donated to the call; `platforms`: those a
+    kept program is exported for (jax.export's names; default: the default backend's),
+    which must be the arguments' (("cpu",) for a host program beside an accelerator)."""
     leaves, in_tree = jax.tree.flatten(args)
     directory = traced_dir()
     if key is None or directory is None or _option("jax_debug_key_reuse"):
@@ -136,7 +138,7 @@ def trace(fn, *args, name: str, key: Optional[str], donate: bool = False) -> Tra
     kept = _read(path)
     if kept is None:
         try:
-            kept = _export(fn, leaves, in_tree)
+            kept = _export(fn, leaves, in_tree, platforms)
         except Exception as err:  # not exportable (a host callback, ...): traced as usual
             logger.info("%s: not keeping its traced program (%s)", name, err)
             return trace(fn, *args, name=name, key=None, donate=donate)
@@ -181,8 +183,8 @@ def _signature_digest(key: str, leaves, in_tree) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
-def _export(fn, leaves, in_tree):
-    """(jax.export.Exported of `fn` on flat leaves, the outputs' treedef)."""
+def _export(fn, leaves, in_tree, platforms=None):
+    """(jax.export.Exported of `fn` on flat leaves for `platforms`, the outputs' treedef)."""
     out_trees = []
 
     def flat(*xs):
@@ -190,7 +192,7 @@ def _export(fn, leaves, in_tree):
         out_trees.append(out_tree)
         return out_leaves
 
-    exported = jax.export.export(jax.jit(flat))(*leaves)
+    exported = jax.export.export(jax.jit(flat), platforms=platforms)(*leaves)
     return exported, out_trees[0]
 
 

@@ -19,12 +19,22 @@ RENAMED = {"global_ratio": "lambda_star"}
 
 
 class ScalarLog:
-    """A tensorboardX SummaryWriter on `run_dir` (its event files beside log.csv)."""
+    """A tensorboardX SummaryWriter on `run_dir` (its event files beside log.csv), made in
+    the background once the future `after` (if any) is done: tensorboardX's import takes a
+    second or more (2.7 s on the H100 machine's host, where it also imports an installed
+    torch), which a run's start has no use for. Scalars written before it exists wait in
+    a queue."""
 
-    def __init__(self, run_dir, flush_secs: int = 10):
-        import tensorboardX
+    def __init__(self, run_dir, flush_secs: int = 10, after=None):
+        from lehpa_mjx import cli
 
-        self.writer = tensorboardX.SummaryWriter(logdir=str(run_dir), flush_secs=flush_secs)
+        def make_writer():
+            import tensorboardX
+
+            return tensorboardX.SummaryWriter(logdir=str(run_dir), flush_secs=flush_secs)
+
+        self.ready = cli.in_background(cli.after(after, make_writer))  # a future of the writer
+        self._queued: list[tuple[str, float, int]] = []
 
     def write(self, group: str, row: Mapping[str, Any], step: int, seed: Optional[int] = None) -> None:
         """Every finite int, float or bool of `row` (STEP_COLUMNS aside) at env step `step`."""
@@ -37,10 +47,19 @@ class ScalarLog:
             except (TypeError, ValueError):
                 continue
             if math.isfinite(value):
-                self.writer.add_scalar(f"{group}/{RENAMED.get(key, key)}{suffix}", value, int(step))
+                self._queued.append((f"{group}/{RENAMED.get(key, key)}{suffix}", value, int(step)))
+        if self.ready.done():
+            self._flush_queue()
+
+    def _flush_queue(self):
+        writer = self.ready.result()
+        for tag, value, step in self._queued:
+            writer.add_scalar(tag, value, step)
+        self._queued.clear()
+        return writer
 
     def close(self) -> None:
-        self.writer.close()
+        self._flush_queue().close()
 
 
 def read_scalars(run_dir) -> dict:

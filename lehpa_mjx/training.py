@@ -10,7 +10,8 @@ and checkpoints between chunks:
     `run.checkpoint_every_chunks` chunks (td3.checkpoint) and resumes exactly from one;
   * `run(config, out_dir)`: `train` on the E2EDRL env with the paper's evaluation
     (lehpa_mjx.eval.selection: the walking-speed sweep every few chunks or seconds,
-    each seed's best snapshot kept and exported), then the report and summary.json.
+    on an accelerator on the host's CPU beside training (`run.eval_on`), each seed's
+    best snapshot kept and exported), then the report and summary.json.
 
 Writes into out_dir: config.json, command.txt, log.csv (per chunk and seed: wall clock,
 env steps, training metrics; a mean over no finished episode is left empty) and its
@@ -55,6 +56,9 @@ from lehpa_mjx.td3 import checkpoint as checkpoint_lib
 SECTIONS = ("env", "td3", "run", "description")
 
 
+EVAL_ON = ("auto", "host", "device")  # RunConfig.eval_on
+
+
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
     """The host loop: how long, how often to evaluate and checkpoint, how many seeds."""
@@ -68,6 +72,10 @@ class RunConfig:
     eval_every_chunks: int = 0  # the paper's sweep every this many chunks (0 = by time only)
     eval_every_s: float = 0.0  # ... or once this much wall clock passed since the last one
     eval_cycles: int = constants.EVAL_CYCLES  # measured gait cycles per speed in the sweep
+    # Where evaluations run: "host", the host's CPU, beside training (the speeds on threads
+    # of their own, while the accelerator trains on); "device", the training device, between
+    # chunks; "auto", "host" when training on an accelerator, else "device".
+    eval_on: str = "auto"
     devices: int = 1  # the first `devices` devices of the backend share envs and replay data
 
     def __post_init__(self):
@@ -86,6 +94,7 @@ class RunConfig:
                 "eval_every_chunks": nonneg_int,
                 "eval_every_s": nonneg,
                 "eval_cycles": pos_int,
+                "eval_on": (str, lambda v: v in EVAL_ON, f"one of {EVAL_ON}"),
                 "devices": pos_int,
             },
         )
@@ -397,6 +406,8 @@ def _checkpoint(checkpoints, state, clock: Clock, evaluation, chunks: int, num_e
         return
     if not bool(jax.device_get(jax_util.all_finite((state.learner, state.normalizer)))):
         return
+    if evaluation is not None:  # evaluations still running on the host belong in it
+        evaluation.collect(wait=True)
     host = {"wall_clock_s": clock(), "chunks": chunks, "evaluation": evaluation.host_state() if evaluation else {}}
     selected = evaluation.selected_tree(state) if evaluation else None
     checkpoint_lib.save(checkpoints, int(np.asarray(state.iteration)[0]) * num_envs, state, host, selected)
@@ -496,13 +507,20 @@ def train(
             # that its tracing does not hold up the chunk's, and the baseline at once: it
             # must also run before the first evaluation, and on the device it runs while
             # the chunk compiles (it started after the chunk's trace, and was the last
-            # program ready, 15 s after the chunk: H200, 2026-12-22).
+            # program ready, 15 s after the chunk: H200, 2026-12-22). On the host's CPU
+            # (eval_on "host") the baseline compiles once the chunk has: beside the chunk's
+            # compile, its own (the largest of the host's programs) and its run slowed the
+            # chunk's from 6.7 s to 11.3 s (H100 host, 16 cores, 2026-12-22); training need
+            # not wait for it there, and the first evaluation waits only where it is late.
             after = compiled_chunk if on_cpu else chunk.traced
-            started = evaluation.compile(
-                programs.abstract_state, resume, after=after, baseline_after=compiled_chunk if on_cpu else None
-            )
+            baseline_after = compiled_chunk if on_cpu or evaluation.on_host else None
+            started = evaluation.compile(programs.abstract_state, resume, after=after, baseline_after=baseline_after)
             for what, future in started.items():
                 timeline.mark_when_done(future, what)
+        # The TensorBoard writer comes in the background, after the chunk's trace (which
+        # holds the interpreter's lock): the first chunks do not wait for it.
+        scalars = tensorboard_log.ScalarLog(out_dir, after=chunk.traced)
+        timeline.mark_when_done(scalars.ready, "TensorBoard writer ready")
         print(
             "compiling the training step"
             + (", the evaluation sweep and the passive/oracle sweep" if evaluation else "")
@@ -511,10 +529,11 @@ def train(
         )
         state, host = _start(programs, checkpoints, evaluation, resume, resume_step, timeline)
         clock.before_s = host.get("wall_clock_s", 0.0)
-        if evaluation is not None and not on_cpu:
+        if evaluation is not None and not on_cpu and not evaluation.on_host:
             # Training waits for the passive/oracle baseline, which the first evaluation needs:
             # beside the chunks on the same device stream each of its loop iterations waits
-            # behind theirs (about 30 s beside training in a warm run of the paper preset, H200).
+            # behind theirs (about 30 s beside training in a warm run of the paper preset,
+            # H200). On the host's CPU it runs beside them.
             evaluation.wait_for_baseline()
         return _loop(
             compiled_chunk,
@@ -524,7 +543,7 @@ def train(
             config,
             run,
             out_dir,
-            checkpoints,
+            (checkpoints, scalars),
             evaluation,
             progress,
             on_chunk,
@@ -554,11 +573,12 @@ def _live(state) -> bool:
     return state is not None and not any(x.is_deleted() for x in jax.tree.leaves(state))
 
 
-def _loop(
-    compiled_chunk, state, host, clock, config, run, out_dir, checkpoints, evaluation, progress, on_chunk, timeline
-):
-    """The chunks, then the final evaluation and checkpoint; returns the Outcome."""
-    iteration = int(np.asarray(state.iteration)[0])
+def _loop(compiled_chunk, state, host, clock, config, run, out_dir, writers, evaluation, progress, on_chunk, timeline):
+    """The chunks, then the final evaluation and checkpoint; returns the Outcome.
+    `writers`: the checkpoint manager (or None) and the ScalarLog."""
+    checkpoints, scalars = writers
+    # A fresh run starts at 0: reading its state's counter would wait for the init's run.
+    iteration = int(np.asarray(state.iteration)[0]) if host else 0
     session = _Session(
         state,
         host.get("chunks", iteration // run.chunk_iterations),
@@ -569,9 +589,9 @@ def _loop(
     kept = session.env_steps if host else None  # a resume keeps the log up to its checkpoint
     # One TensorBoard writer for the log and the curve: two in one folder may pick the same
     # event file name (its time in seconds) and overwrite each other.
-    log, scalars = CsvLog(out_dir / "log.csv", LOG_COLUMNS, kept), tensorboard_log.ScalarLog(out_dir)
+    log = CsvLog(out_dir / "log.csv", LOG_COLUMNS, kept)
     if evaluation is not None:
-        evaluation.open_log(out_dir, clock, kept, scalars)
+        evaluation.open_log(out_dir, clock, kept, scalars, timeline)
     bar = _progress_bar(run, clock, session.env_steps, progress)
     save = lambda: _checkpoint(checkpoints, session.state, clock, evaluation, session.chunks, config.num_envs)
     try:
@@ -590,20 +610,17 @@ def _loop(
         log.close()
     final = session.state if _live(session.state) and not stopped_by.startswith("non-finite") else None
     final_evaluations = None
-    if final is not None and evaluation is not None:
+    if evaluation is not None:
         try:
-            final_evaluations = evaluation.evaluate(final, session.env_steps)
-            _mark_evaluation(timeline, "final evaluation", session.env_steps, final_evaluations)
+            evaluation.collect(wait=True)  # those still running on the host
+            if final is not None:
+                final_evaluations = evaluation.evaluate(final, session.env_steps, "final evaluation")
         except KeyboardInterrupt:
             stopped_by = "interrupted (Ctrl-C)"
     scalars.close()
     if stopped_by == "budget":
         save()  # after the final evaluation, so that its selection is in the checkpoint
     return Outcome(final, stopped_by, clock(), session.env_steps, final_evaluations, timeline)
-
-
-def _mark_evaluation(timeline, what: str, env_steps: int, evals) -> None:
-    timeline.mark(what, env_steps=env_steps, global_ratio=[round(float(e.global_ratio), 4) for e in evals])
 
 
 def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation, checkpoints, on_chunk) -> str:
@@ -619,6 +636,8 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
         metrics = jax.device_get(metrics)
         if not session.trained:
             session.timeline.mark("first training chunk done", env_steps=int(metrics["iteration"][0]) * config.num_envs)
+            if evaluation is not None:
+                evaluation.training_began(clock())
         session.trained = True
         if np.any(metrics["nonfinite"]):
             last = checkpoints.latest_step() if checkpoints is not None else None
@@ -636,9 +655,10 @@ def _chunks(session, compiled_chunk, config, run, clock, logs, save, evaluation,
         bar.update((int(clock()) if run.time_budget_s else session.env_steps) - bar.n)
         if on_chunk is not None:
             on_chunk(session.env_steps)
-        if evaluation is not None and evaluation.due(session.chunks, clock(), run):
-            evals = evaluation.evaluate(session.state, session.env_steps)
-            _mark_evaluation(session.timeline, "evaluation", session.env_steps, evals)
+        if evaluation is not None:
+            evaluation.collect()
+            if evaluation.due(session.chunks, clock(), run):
+                evaluation.start(session.state, session.env_steps)
         if run.checkpoint_every_chunks and session.chunks % run.checkpoint_every_chunks == 0:
             save()
     return "budget"

@@ -58,6 +58,12 @@ def test_training_baseline_is_the_sweep_passive_and_oracle(oracle_report):
         np.testing.assert_allclose(baseline.passive_rms[:, i], c["rms_passive"], rtol=5e-4, err_msg=name)
         np.testing.assert_allclose(baseline.oracle_rms[:, i], c["rms_policy"], rtol=5e-4, err_msg=name)
     assert baseline.oracle_terminated.tolist() == report["terminated"]
+    # One speed alone, as evaluations on the host run it (the fastest: its window ends first).
+    speed, inputs = protocol.make_baseline_speed(cycles=2)
+    fastest = len(inputs.period_s) - 1
+    alone = jax.device_get(jax.jit(speed)(*(x[fastest] for x in inputs)))
+    for got, want in zip(alone, baseline):
+        np.testing.assert_allclose(got, want[fastest], rtol=5e-4)
 
 
 def test_passive_against_itself_is_one(tmp_path):

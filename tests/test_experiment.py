@@ -8,10 +8,12 @@ import json
 import math
 import types
 
+import jax
 import numpy as np
 import pytest
 
 from lehpa_mjx import cli, env as env_lib, policy_numpy, tensorboard_log, training
+from lehpa_mjx import timeline as timeline_lib
 from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
@@ -76,6 +78,7 @@ def test_two_seeds_train_evaluate_and_export(tmp_path, no_key_reuse_checks):
                 "eval_every_chunks": 1,
                 "eval_cycles": 1,
                 "checkpoint_every_chunks": 2,
+                "eval_on": "host",  # beside training, as on an accelerator (and the device: below)
             },
         }
     )
@@ -185,8 +188,9 @@ def test_the_selection_survives_a_checkpoint(tmp_path):
 
     ev = evaluation_with_log()
     no_stop = np.zeros(N_SPEEDS, bool)
-    ev._record(params(1.0), [selection.evaluation(r * passive, passive, no_stop) for r in (0.6, 0.9)], 16, 7.0)
-    ev._record(params(2.0), [selection.evaluation(r * passive, passive, no_stop) for r in (0.7, 0.4)], 32, 7.0)
+    for scale, ratios, steps in ((1.0, (0.6, 0.9), 16), (2.0, (0.7, 0.4), 32)):
+        evals = [selection.evaluation(r * passive, passive, no_stop) for r in ratios]
+        ev._record(selection._policy_params(params(scale)), evals, steps, 7.0)
     host = json.loads(json.dumps(ev.host_state()))  # as the checkpoint's JSON item stores it
     restored = selection.PaperEvaluation(env, config, "x")
     restored.restore(host, ev.selected_tree(params(3.0)))
@@ -197,6 +201,53 @@ def test_the_selection_survives_a_checkpoint(tmp_path):
     assert restored.first_paper_target == [(7.0, 16), (7.0, 32)]
     np.testing.assert_array_equal(restored.passive_and_oracle()[0], passive)
     assert restored.passive_and_oracle()[1].global_ratio == pytest.approx(0.5)
+
+
+def test_host_and_device_evaluations_agree(tmp_path):
+    """The host's evaluation (one compiled speed, the speeds on threads of their own,
+    begun by `start` and recorded by `collect`) gives the device's vmapped sweep's RMS and
+    terminations for the same two seeds' policies, and both mark the timeline."""
+    config = training.TrainConfig.from_dict(
+        {"td3": {"actor_hidden": [8], "critic_hidden": [8]}, "run": {"seeds": 2, "eval_cycles": 1}}
+    )
+    env = env_lib.ExoEnv(config.env)
+    programs = training.make_programs(env, config.td3, config.run)
+    state = programs.compile_init().result()
+    # Constant actions, seed 0's zero and seed 1's not: random networks make the walk fall,
+    # chaotic enough that float32 rounding, fused otherwise, moves the RMS by 2e-3; these
+    # complete every speed, to 1.2e-4 (as the baseline against the eval command, test_eval_cli).
+    actor = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), state.learner.actor_params)
+    actor = jax.tree_util.tree_map_with_path(
+        lambda path, x: (
+            x + (np.arange(2) == 1).reshape((2,) + (1,) * (x.ndim - 1)) * 0.05
+            if "bias" in jax.tree_util.keystr(path)
+            else x
+        ),
+        actor,
+    )
+    state = types.SimpleNamespace(learner=types.SimpleNamespace(actor_params=actor), normalizer=state.normalizer)
+    passive = _passive_rms()
+    results = {}
+    for where in ("host", "device"):
+        ev = selection.PaperEvaluation(env, config.with_run(eval_on=where), "x")
+        assert ev.on_host == (where == "host")
+        ev.baseline = concurrent.futures.Future()
+        ev.baseline.set_result((passive, passive, np.zeros(N_SPEEDS, bool)))
+        ev.compiled = cli.in_background(lambda: ev.trace(programs.abstract_state).compile())
+        marks = timeline_lib.Timeline()
+        (tmp_path / where).mkdir()
+        ev.open_log(tmp_path / where, lambda: 7.0, None, tensorboard_log.ScalarLog(tmp_path / where), marks)
+        ev.start(state, 16)
+        assert len(ev._pending) == (1 if where == "host" else 0)
+        ev.collect(wait=True)
+        assert not ev._pending and [e["event"] for e in marks.events] == ["evaluation"]
+        assert marks.events[0]["env_steps"] == 16
+        results[where] = ev.latest
+        assert [int(r["env_steps"]) for r in _rows(tmp_path / where / "curve.csv")] == [16, 16]
+    for host, device in zip(results["host"], results["device"]):
+        np.testing.assert_allclose(host.rms, device.rms, rtol=5e-4)  # 1.2e-4 seen: rounding
+        np.testing.assert_array_equal(host.terminated, device.terminated)
+    assert results["host"][0].global_ratio != pytest.approx(results["host"][1].global_ratio)  # two policies
 
 
 def test_scalar_log_keeps_curves_only(tmp_path):
@@ -232,7 +283,7 @@ def test_time_based_evaluations_wait_for_the_sweep_and_chunk_based_ones_do_not()
     by_time = types.SimpleNamespace(eval_every_chunks=0, eval_every_s=10.0)
     by_chunks = types.SimpleNamespace(eval_every_chunks=2, eval_every_s=0.0)
     compiled, baseline = concurrent.futures.Future(), concurrent.futures.Future()
-    evaluation = types.SimpleNamespace(last_wall=-math.inf, compiled=compiled, baseline=baseline)
+    evaluation = types.SimpleNamespace(last_wall=-math.inf, compiled=compiled, baseline=baseline, _pending=[])
     evaluation._ready = lambda: selection.PaperEvaluation._ready(evaluation)
     due = lambda chunks, wall, run: selection.PaperEvaluation.due(evaluation, chunks, wall, run)
     compiled.set_result("sweep")
@@ -242,12 +293,14 @@ def test_time_based_evaluations_wait_for_the_sweep_and_chunk_based_ones_do_not()
     assert due(1, 50.0, by_time)
     evaluation.last_wall = 45.0
     assert not due(1, 50.0, by_time) and due(1, 55.0, by_time)
+    evaluation._pending = ["an evaluation still running on the host"]
+    assert not due(1, 55.0, by_time) and due(2, 55.0, by_chunks)  # by chunks, start() waits for it
 
 
 def test_the_sweeps_compile_after_the_training_chunk():
     chunk_compiled = concurrent.futures.Future()
     started = []
-    sweep = cli.in_background(selection._after(chunk_compiled, lambda: started.append("sweep") or "compiled"))
+    sweep = cli.in_background(cli.after(chunk_compiled, lambda: started.append("sweep") or "compiled"))
     assert not sweep.done() and not concurrent.futures.wait([sweep], timeout=0.3).done
     assert started == []
     chunk_compiled.set_exception(RuntimeError("the chunk failed"))  # its waiter reports it; the sweep goes on

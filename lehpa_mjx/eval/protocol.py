@@ -136,8 +136,9 @@ def _start_states(env, plan: _Plan):
 
 
 def _rms_in_window(hei_sq, measured):
-    """Eq. (6) over the window from per-step mean squares (..., n_speeds, n_steps, 11)."""
-    window = measured[:, :, None]
+    """Eq. (6) over the window from per-step mean squares (..., n_steps, 11) and the
+    window's mask (..., n_steps)."""
+    window = measured[..., None]
     return ((hei_sq * window).sum(axis=-2) / window.sum(axis=-2)) ** 0.5  # numpy or jnp
 
 
@@ -229,10 +230,50 @@ def run_sweep(
     )
 
 
-def _window_result(out: _StepRecord, plan: _Plan):
-    """(RMS (..., n_speeds, 11) Eq. (6), terminated (..., n_speeds)) of a lean sweep's records."""
-    terminated = jnp.any((out.termination > 0) & plan.alive_window, axis=-1)
-    return _rms_in_window(out.hei_sq_mean, plan.measured), terminated
+def _window_result(out: _StepRecord, measured, alive_window):
+    """(RMS (..., 11) Eq. (6), terminated (...)) of a lean sweep's records (..., n_steps)
+    and the window's masks (n_steps,) or (n_speeds, n_steps)."""
+    terminated = jnp.any((out.termination > 0) & alive_window, axis=-1)
+    return _rms_in_window(out.hei_sq_mean, measured), terminated
+
+
+class SpeedInputs(NamedTuple):
+    """What sets one speed of the sweep apart: the arguments of `make_policy_speed`'s
+    function (host arrays; a leading speed axis in `make_policy_speed`'s result)."""
+
+    period_s: np.ndarray  # () float32
+    measured: np.ndarray  # (n_steps,) bool: policy step inside the measurement window
+    alive_window: np.ndarray  # (n_steps,) bool: terminations count up to the window's end
+
+
+def make_policy_speed(
+    policy_apply: Callable,
+    env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    cycles: int = constants.EVAL_CYCLES,
+    warmup_cycles: int = 1,
+    model=None,
+) -> tuple[Callable, SpeedInputs]:
+    """One speed of `make_policy_sweep`, the speed an argument: `(speed(params, period_s,
+    measured, alive_window) -> (rms (11,), terminated ()), inputs)`, with `inputs` the
+    SpeedInputs of every speed stacked (n_speeds, ...). Every speed runs the slowest one's
+    steps, as the sweep does, so one compile serves all five, and they can run side by
+    side on separate threads of a CPU (selection's evaluations beside training)."""
+    pd_env, plan, inputs = _speed_plan(env_config, speeds_kmh, cycles, warmup_cycles, model)
+
+    def speed(params, period_s, measured, alive_window):
+        start = pd_env.reset_to(jnp.zeros(()), period_s)
+        out = rollout(pd_env, lambda s: policy_apply(params, s.obs), start, plan.n_steps)[1]
+        return _window_result(out, measured, alive_window)
+
+    return speed, inputs
+
+
+def _speed_plan(env_config, speeds_kmh, cycles: int, warmup_cycles: int, model):
+    """(the PD controllers' env, the sweep's _Plan, every speed's SpeedInputs stacked)."""
+    pd_env = _pd_env(env_config, model)
+    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
+    return pd_env, plan, SpeedInputs(plan.periods.astype(np.float32), plan.measured, plan.alive_window)
 
 
 def make_policy_sweep(
@@ -248,14 +289,10 @@ def make_policy_sweep(
     `sweep(params) -> (rms (n_speeds, 11), terminated (n_speeds,) bool)` of
     `policy_apply(params, obs (n_obs,)) -> action (4,)`. Divide by the passive RMS of
     `make_baseline_sweep` (or `run_sweep(None).rms[0]`: the same starts) for Eq. (7)."""
-    pd_env = _pd_env(env_config, model)
-    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
+    speed, inputs = make_policy_speed(policy_apply, env_config, speeds_kmh, cycles, warmup_cycles, model)
 
     def sweep(params):
-        def one_speed(state):
-            return rollout(pd_env, lambda s: policy_apply(params, s.obs), state, plan.n_steps)[1]
-
-        return _window_result(jax.vmap(one_speed)(_start_states(pd_env, plan)), plan)
+        return jax.vmap(lambda *one: speed(params, *one))(*(jnp.asarray(x) for x in inputs))
 
     return sweep
 
@@ -266,6 +303,34 @@ class Baseline(NamedTuple):
     passive_rms: Any  # (n_speeds, 11) Eq. (6)
     oracle_rms: Any  # (n_speeds, 11)
     oracle_terminated: Any  # (n_speeds,) bool
+
+
+def make_baseline_speed(
+    env_config: env_lib.EnvConfig = env_lib.EnvConfig(),
+    speeds_kmh=constants.EVAL_SPEEDS_KMH,
+    cycles: int = constants.EVAL_CYCLES,
+    warmup_cycles: int = 1,
+    model=None,
+) -> tuple[Callable, SpeedInputs]:
+    """One speed of `make_baseline_sweep`, as `make_policy_speed` is of the policy's:
+    `(speed(period_s, measured, alive_window) -> Baseline of that speed, inputs)`."""
+    pd_env, plan, inputs = _speed_plan(env_config, speeds_kmh, cycles, warmup_cycles, model)
+    passive_env = _passive_env(env_config, pd_env.model)
+
+    def speed(period_s, measured, alive_window) -> Baseline:
+        def body(states, _):
+            passive, oracle = states
+            passive = passive_env.step(passive, passive_env.passive_policy(passive))
+            oracle = pd_env.step(oracle, pd_env.oracle_policy(oracle))
+            return (passive, oracle), (_step_record(passive_env, passive), _step_record(pd_env, oracle))
+
+        starts = (passive_env.reset_to(jnp.zeros(()), period_s), pd_env.reset_to(jnp.zeros(()), period_s))
+        _, (passive_out, oracle_out) = jax.lax.scan(body, starts, None, length=plan.n_steps)
+        passive_rms, _ = _window_result(passive_out, measured, alive_window)
+        oracle_rms, oracle_terminated = _window_result(oracle_out, measured, alive_window)
+        return Baseline(passive_rms, oracle_rms, oracle_terminated)
+
+    return speed, inputs
 
 
 def make_baseline_sweep(
@@ -280,27 +345,8 @@ def make_baseline_sweep(
     records, one scan on the device instead of run_sweep's host-driven chunks), passive and
     oracle stepped side by side in the same loop, so that its run takes one controller's
     time on an accelerator."""
-    pd_env = _pd_env(env_config, model)
-    passive_env = _passive_env(env_config, pd_env.model)
-    plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)
-    step = lambda env, action_fn: jax.vmap(lambda s: env.step(s, action_fn(s)))  # over speeds
-    record = lambda env, states: jax.vmap(lambda s: _step_record(env, s))(states)
-
-    def sweep() -> Baseline:
-        def body(states, _):
-            passive, oracle = states
-            passive = step(passive_env, passive_env.passive_policy)(passive)
-            oracle = step(pd_env, pd_env.oracle_policy)(oracle)
-            return (passive, oracle), (record(passive_env, passive), record(pd_env, oracle))
-
-        starts = (_start_states(passive_env, plan), _start_states(pd_env, plan))
-        _, (passive_out, oracle_out) = jax.lax.scan(body, starts, None, length=plan.n_steps)
-        step_last = lambda tree: jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), tree)  # (speed, step, ...)
-        passive_rms, _ = _window_result(step_last(passive_out), plan)
-        oracle_rms, oracle_terminated = _window_result(step_last(oracle_out), plan)
-        return Baseline(passive_rms, oracle_rms, oracle_terminated)
-
-    return sweep
+    speed, inputs = make_baseline_speed(env_config, speeds_kmh, cycles, warmup_cycles, model)
+    return lambda: jax.vmap(speed)(*(jnp.asarray(x) for x in inputs))
 
 
 def nominal_speed_index(speeds_kmh) -> int:

@@ -14,8 +14,9 @@ import dataclasses
 import json
 import math
 import pathlib
+import threading
 import time
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import jax
 import numpy as np
@@ -24,7 +25,7 @@ import tqdm
 from lehpa_mjx import cli, compile_cache, export, tensorboard_log, training
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.eval import metrics, protocol, report
-from lehpa_mjx.sim import constants
+from lehpa_mjx.sim import constants, physics
 
 # Goals of the project's issue 6 ("beat the paper"), on the paper's Table 4 components.
 PAPER_TARGET_GLOBAL_RATIO = constants.PAPER_GLOBAL_RATIO  # 0.65, and no early termination
@@ -148,40 +149,70 @@ def _policy_params(state) -> dict:
     return {"actor": state.learner.actor_params, "normalizer": state.normalizer}
 
 
-def _after(first: Optional[concurrent.futures.Future], fn):
-    """fn, run once `first` (if any) is done, whatever its outcome (its own waiter sees it)."""
+def evaluates_on_host(run) -> bool:
+    """RunConfig.eval_on resolved: True where evaluations run on the host's CPU beside
+    training ("auto": whenever training runs on an accelerator)."""
+    if run.eval_on == "auto":
+        return jax.default_backend() != "cpu"
+    return run.eval_on == "host"
 
-    def run():
-        if first is not None:
-            concurrent.futures.wait([first])
-        return fn()
 
-    return run
+class _Pending(NamedTuple):
+    """An evaluation begun on the host, not yet recorded."""
+
+    env_steps: int
+    params: dict  # the evaluated policies' parameters (host numpy, a leading seed axis)
+    future: concurrent.futures.Future  # of (list of Evaluation, run clock when it ended)
+
+
+def _each_speed(inputs: protocol.SpeedInputs) -> list[protocol.SpeedInputs]:
+    """Stacked SpeedInputs (n_speeds, ...) as one per speed."""
+    return [protocol.SpeedInputs(*(x[i] for x in inputs)) for i in range(len(inputs.period_s))]
+
+
+def _side_by_side(program, speeds: list[protocol.SpeedInputs], axis: int):
+    """program(*inputs) of every speed on a thread of its own (a CPU runs a program on the
+    thread that calls it: one thread's calls run one after the other), its outputs (a
+    tuple of arrays) stacked at `axis` on the host."""
+    runs = [cli.in_background(lambda x=x: jax.device_get(program(*x))) for x in speeds]
+    results = [run.result() for run in runs]
+    return [np.stack(parts, axis=axis) for parts in zip(*results)]
 
 
 class PaperEvaluation:
-    """The periodic sweep of every seed of a run, with its selection (module docstring)."""
+    """The periodic sweep of every seed of a run, with its selection (module docstring).
+
+    Where evaluations run on the host (`evaluates_on_host`), `start` hands the policies'
+    parameters to background threads, one per speed, and returns: the accelerator trains
+    on meanwhile, and `collect` records what has finished. A batch of five speeds is
+    latency-bound on a GPU (2.3 s on an H100, 2.6 s on an H200) and an interruption of
+    training; on a CPU core one speed runs its 19 840 substeps in 0.5-0.7 s on an H100
+    machine's 16-core Xeon host (1.15 s on a 2-core AMD EPYC; 2026-12-22). Otherwise
+    `start` runs the vmapped sweep on the training device and records it before it returns."""
 
     def __init__(self, env, config, name: str):
         self.env, self.config, self.name = env, config, name
         self.seeds, self.cycles = config.run.seeds, config.run.eval_cycles
         networks = td3_lib.make_networks_for(env.observation_size, env.action_size, config.td3, env.mirror_indices)
-        self.sweep = jax.jit(
-            jax.vmap(
-                protocol.make_policy_sweep(
-                    lambda p, obs: networks.policy(p["actor"], p["normalizer"], obs),
-                    config.env,
-                    cycles=self.cycles,
-                    model=env.model,
-                )
-            )
-        )
+        self.policy_apply = lambda p, obs: networks.policy(p["actor"], p["normalizer"], obs)
+        self.on_host = evaluates_on_host(config.run)
+        self.host = jax.devices("cpu")[0]
+        self.speed_inputs: list[protocol.SpeedInputs] = []  # on the host: each speed's (`trace`)
+        self.program = None  # jit of the sweep over seeds, or of one speed on the host (`trace`)
+        if not self.on_host:
+            sweep = protocol.make_policy_sweep(self.policy_apply, config.env, cycles=self.cycles, model=env.model)
+            self.program = jax.jit(jax.vmap(sweep))
         self.selected: list[Optional[Snapshot]] = [None] * self.seeds
         self.first_paper_target: list = [None] * self.seeds  # (wall, env_steps) per seed
         self.last_wall = -math.inf
+        self.latest: list[Evaluation] = []  # the last evaluation recorded
         self.curve: Optional[training.CsvLog] = None
+        self.timeline = None  # the run's lehpa_mjx.timeline.Timeline (open_log)
         self.baseline: Optional[concurrent.futures.Future] = None
         self.compiled: Optional[concurrent.futures.Future] = None  # of the compiled sweep
+        self._pending: list[_Pending] = []  # begun on the host, in order
+        self._host_lock = threading.Lock()  # `_host_model`'s
+        self._host_coupled_model: Optional[physics.CoupledModel] = None
 
     # --- lehpa_mjx.training's hooks ---------------------------------------------------
     def compile(
@@ -191,48 +222,96 @@ class PaperEvaluation:
         the passive/oracle baseline (but where a resume may bring it, `restore`) once
         `baseline_after` is: the caller orders them against the training chunk's trace and
         compile (lehpa_mjx.training). Returns the futures by what they do."""
-        abstract = _policy_params(abstract_state)
         env_key = self.env.program_key() if self.config.run.devices == 1 else None  # as training's
-        key = None if env_key is None else repr((env_key, self.config.td3, self.seeds, self.cycles))
-        self.compiled = cli.in_background(
-            _after(after, lambda: compile_cache.trace(self.sweep, abstract, name="policy_sweep", key=key).compile())
-        )
+        key = None if env_key is None else repr((env_key, self.config.td3, self.seeds, self.cycles, self.on_host))
+        self.compiled = cli.in_background(cli.after(after, lambda: self.trace(abstract_state, key).compile()))
         started = {"evaluation sweep compiled": self.compiled}
         if not resume:
-            baseline_key = None if env_key is None else repr((env_key, self.cycles))
+            baseline_key = None if env_key is None else repr((env_key, self.cycles, self.on_host))
             self.baseline = self._start_baseline(baseline_after, baseline_key)
             started["passive/oracle sweep compiled and run"] = self.baseline
         return started
 
-    def _start_baseline(self, after=None, key: Optional[str] = None):
-        """A future of the passive/oracle Baseline (numpy), once `after` (if any) is done;
-        kept in the compilation cache under `key` (compile_cache.computed) where one is given."""
-        sweep = protocol.make_baseline_sweep(self.config.env, cycles=self.cycles, model=self.env.model)
+    def trace(self, abstract_state, key: Optional[str] = None) -> compile_cache.Traced:
+        """The evaluation's program traced for the policies of `abstract_state`: the
+        seed-vmapped sweep on the device, or one speed of it on the host's CPU (a speed's
+        SpeedInputs its other arguments)."""
+        abstract = _policy_params(abstract_state)
+        if not self.on_host:
+            return compile_cache.trace(self.program, abstract, name="policy_sweep", key=key)
+        if self.program is None:
+            with jax.default_device(self.host):
+                speed, inputs = protocol.make_policy_speed(
+                    self.policy_apply, self.config.env, cycles=self.cycles, model=self._host_model()
+                )
+            self.program = jax.jit(jax.vmap(speed, in_axes=(0, None, None, None)))  # over seeds
+            self.speed_inputs = _each_speed(inputs)
+        args = jax.tree.map(self._on_host_abstract, (abstract, *self.speed_inputs[0]))
+        return compile_cache.trace(self.program, *args, name="policy_speed_host", key=key, platforms=("cpu",))
 
-        def compute():  # jit's persistent cache keeps the program; `computed` its result
+    def _host_model(self) -> physics.CoupledModel:
+        """The env's model built again on the host, its arrays there (once: the sweep's
+        compile and the baseline ask for it from threads of their own)."""
+        with self._host_lock:
+            if self._host_coupled_model is None:
+                model = self.env.model
+                with jax.default_device(self.host):
+                    self._host_coupled_model = physics.CoupledModel(model.wearer, model.exo_design, model.config)
+            return self._host_coupled_model
+
+    def _on_host_abstract(self, x) -> jax.ShapeDtypeStruct:
+        return jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=jax.sharding.SingleDeviceSharding(self.host))
+
+    def _start_baseline(self, after=None, key: Optional[str] = None):
+        """A future of the passive/oracle Baseline (numpy), once `after` (if any) is done,
+        where the evaluations run (on the host: the speeds side by side, as theirs); kept
+        in the compilation cache under `key` (compile_cache.computed) where one is given."""
+
+        def on_device():  # jit's persistent cache keeps the program; `computed` its result
+            sweep = protocol.make_baseline_sweep(self.config.env, cycles=self.cycles, model=self.env.model)
             return tuple(np.asarray(x) for x in jax.device_get(jax.jit(sweep)()))
 
-        return cli.in_background(_after(after, lambda: compile_cache.computed("baseline", key, compute)))
+        def on_host():
+            with jax.default_device(self.host):
+                speed, inputs = protocol.make_baseline_speed(
+                    self.config.env, cycles=self.cycles, model=self._host_model()
+                )
+            each = _each_speed(inputs)
+            program = jax.jit(speed).lower(*map(self._on_host_abstract, each[0])).compile()
+            return tuple(_side_by_side(program, each, axis=0))
+
+        compute = on_host if self.on_host else on_device
+        return cli.in_background(cli.after(after, lambda: compile_cache.computed("baseline", key, compute)))
 
     def open_log(
-        self, out_dir: pathlib.Path, clock, keep_until_env_steps: Optional[int], scalars: tensorboard_log.ScalarLog
+        self,
+        out_dir: pathlib.Path,
+        clock,
+        keep_until_env_steps: Optional[int],
+        scalars: tensorboard_log.ScalarLog,
+        timeline=None,
     ) -> None:
-        """curve.csv (kept up to a resume's checkpoint) and the loop's TensorBoard writer.
-        A fresh run's first evaluation by time comes eval_every_s into training, not on the
-        untrained policy (lambda* 5.4 for the paper preset, 2.6 s of an H200's time that
-        the first 30 s could not spare)."""
-        self.out_dir, self.clock, self.scalars = out_dir, clock, scalars
-        if self.last_wall == -math.inf:
-            self.last_wall = clock()
+        """curve.csv (kept up to a resume's checkpoint), the loop's TensorBoard writer and
+        the run's timeline (each evaluation marked when its result is in)."""
+        self.out_dir, self.clock, self.scalars, self.timeline = out_dir, clock, scalars, timeline
         self.curve = training.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS, keep_until_env_steps)
+
+    def training_began(self, wall: float) -> None:
+        """The first chunk is done (run clock `wall`): a fresh run's first evaluation by
+        time comes eval_every_s after it, not on the untrained policy (lambda* 5.4 for the
+        paper preset, 2.6 s of an H200's time that the first 30 s could not spare)."""
+        if self.last_wall == -math.inf:
+            self.last_wall = wall
 
     def due(self, chunks: int, wall: float, run) -> bool:
         """By chunks: every eval_every_chunks (waiting for the sweep if it is still
         compiling, so that the evaluated steps do not depend on the machine); by time:
-        once eval_every_s passed and the sweep and the baseline are ready (training goes
-        on meanwhile)."""
+        once eval_every_s passed since the last one began (on the device: ended), no
+        evaluation is running on the host, and the sweep and the baseline are ready
+        (training goes on meanwhile)."""
         by_chunks = run.eval_every_chunks and chunks % run.eval_every_chunks == 0
-        by_time = run.eval_every_s and wall - self.last_wall >= run.eval_every_s and self._ready()
+        idle = not self._pending and self._ready()
+        by_time = run.eval_every_s and wall - self.last_wall >= run.eval_every_s and idle
         return bool(by_chunks or by_time)
 
     def wait_for_baseline(self) -> None:
@@ -243,13 +322,57 @@ class PaperEvaluation:
     def _ready(self) -> bool:
         return all(f is not None and f.done() for f in (self.compiled, self.baseline))
 
-    def evaluate(self, state, env_steps: int) -> list[Evaluation]:
+    def start(self, state, env_steps: int, what: str = "evaluation") -> None:
+        """An evaluation of `state`'s policies, marked `what` on the timeline: on the host,
+        begun (after any still running has been recorded: evaluations by chunks keep their
+        steps); on the device, run and recorded."""
         assert self.compiled is not None, "compile() starts the sweep's compile"
-        rms, terminated = jax.device_get(self.compiled.result()(_policy_params(state)))
+        self.collect(wait=True)
+        params, began = _policy_params(state), time.perf_counter()
+        if not self.on_host:
+            rms, terminated = jax.device_get(self.compiled.result()(params))
+            evals = self._evaluations(rms, terminated, env_steps, what, began)
+            self._record(params, evals, env_steps, self.clock())
+            self.last_wall = self.clock()
+            return
+        host_params = jax.device_get(params)  # before the next chunk takes the state's buffers
+        future = cli.in_background(self._on_host, host_params, env_steps, what, began)
+        self._pending.append(_Pending(env_steps, host_params, future))
+        self.last_wall = self.clock()
+
+    def collect(self, wait: bool = False) -> None:
+        """Records the evaluations the host has finished, in the order they began
+        (`wait`: all of them, waiting for those still running)."""
+        while self._pending and (wait or self._pending[0].future.done()):
+            pending = self._pending.pop(0)
+            evals, when = pending.future.result()
+            self._record(pending.params, evals, pending.env_steps, when)
+
+    def evaluate(self, state, env_steps: int, what: str = "evaluation") -> list[Evaluation]:
+        """`start`, then waits for it and returns its evaluations."""
+        self.start(state, env_steps, what)
+        self.collect(wait=True)
+        return self.latest
+
+    def _on_host(self, params, env_steps: int, what: str, began: float):
+        """(evaluations, run clock at their end) of the host's sweep, its speeds side by side."""
+        assert self.compiled is not None  # start() checked
+        program = self.compiled.result()
+        rms, terminated = _side_by_side(
+            lambda *x: program(params, *x), self.speed_inputs, axis=1
+        )  # (seeds, speeds, ...)
+        return self._evaluations(rms, terminated, env_steps, what, began), self.clock()
+
+    def _evaluations(self, rms, terminated, env_steps: int, what: str, began: float) -> list[Evaluation]:
+        """Every seed's Evaluation of a sweep's RMS (seeds, speeds, 11), marked on the
+        timeline with how long it took since `began` (time.perf_counter)."""
         passive_rms = self.passive_and_oracle()[0]
         evals = [evaluation(rms[k], passive_rms, terminated[k]) for k in range(self.seeds)]
-        self._record(state, evals, env_steps, self.clock())
-        self.last_wall = self.clock()
+        if self.timeline is not None:
+            lams = [round(float(e.global_ratio), 4) for e in evals]
+            self.timeline.mark(
+                what, env_steps=env_steps, global_ratio=lams, took_s=round(time.perf_counter() - began, 3)
+            )
         return evals
 
     def host_state(self) -> dict:
@@ -303,8 +426,11 @@ class PaperEvaluation:
         assert self.baseline is not None, "compile() or restore() starts the baseline"
         return self.baseline.result()
 
-    def _record(self, state, evals, env_steps: int, when: float) -> None:
+    def _record(self, params, evals, env_steps: int, when: float) -> None:
+        """The curve's rows and the selection of an evaluation of the policies `params`
+        (`_policy_params`: a leading seed axis), whose result came at run clock `when`."""
         assert self.curve is not None
+        self.latest = evals
         for k, ev in enumerate(evals):
             row = _curve_row(k, when, env_steps, ev)
             self.curve.write(row)
@@ -313,7 +439,7 @@ class PaperEvaluation:
                 self.first_paper_target[k] = (when, env_steps)
             best = self.selected[k]
             if best is None or ev.score() > best.evaluation.score():
-                self.selected[k] = Snapshot(ev, env_steps, when, _seed_slice(_policy_params(state), k))
+                self.selected[k] = Snapshot(ev, env_steps, when, _seed_slice(params, k))
         lams = ", ".join(f"{ev.global_ratio:.3f}{'' if ev.completed else ' (terminated)'}" for ev in evals)
         tqdm.tqdm.write(
             f"[{when:6.1f} s] eval at {env_steps} env steps/seed: lambda* {lams}; "
