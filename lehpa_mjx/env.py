@@ -84,6 +84,8 @@ HUMAN_ANGLE_INDEX = np.array([gait.JOINT_NAMES.index(j) for j in constants.ACTIO
 # their Delta (the passive maximum's order of magnitude).
 ANGLE_SCALE_RAD = 0.5
 RATE_SCALE_RAD_PER_S = 5.0
+# The privileged wearer-against-exo angle error's scale: the exo lags the wearer by a few degrees.
+ANGLE_ERROR_SCALE_RAD = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,6 +138,12 @@ class EnvConfig:
     # the signals' response) that one 25-D observation cannot show.
     observation_history: int = 1
     observe_previous_action: bool = False
+    # True: info["privileged_obs"] (privileged_observation_size,) holds what the policy cannot
+    # sense, for an asymmetric critic (td3 feeds it to the critics only; the actor and
+    # every export see `obs` alone): the 25 signals exact and undelayed, the wearer's
+    # joint angles (against the exo's) and rates, and with randomisation the episode's
+    # draw (randomize.privileged_features), all scaled to O(1).
+    privileged_critic: bool = False
 
     def __post_init__(self):
         config_util.check_fields(self, _RULES)
@@ -231,6 +239,7 @@ _RULES = {  # field: (type, check, what a valid value is)
     "record_substep_physics": (bool, lambda v: True, "a bool"),
     "observation_history": (int, lambda v: v >= 1, "an int >= 1"),
     "observe_previous_action": (bool, lambda v: True, "a bool"),
+    "privileged_critic": (bool, lambda v: True, "a bool"),
 }
 
 
@@ -365,6 +374,18 @@ class ExoEnv(brax_base.Env):
         return len(self.config.observation_names)
 
     @property
+    def privileged_observation_size(self) -> int:
+        """Length of info["privileged_obs"] (EnvConfig.privileged_critic); 0 without it."""
+        if not self.config.privileged_critic:
+            return 0
+        n = randomize.N_OBS + 2 * gait.NUM_JOINTS
+        if self.wearer_pool is not None:
+            n += jax.eval_shape(
+                self._variation_features, randomize.nominal(self.model), jnp.zeros(randomize.N_OBS)
+            ).shape[0]
+        return n
+
+    @property
     def mirror_indices(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """(observation, action) index permutations of the left-right mirror image
         (td3.networks.Mirror): right and left legs swapped, trunk and back unchanged."""
@@ -441,6 +462,10 @@ class ExoEnv(brax_base.Env):
         metrics = {k: zero for k in _METRIC_KEYS}
         metrics.update(self._state_metrics(model, phys, hei, gap))
         info = {"truncation": zero, "hei_sq_mean": hei**2}
+        if self.config.privileged_critic:
+            info["privileged_obs"] = self._privileged(
+                model, phys, hei, extra.get("variation"), extra.get("sensor_offset")
+            )
         n = self.config.substeps_per_step
         if self.config.record_substep_hei:  # the same pytree as `step`'s
             info["hei_substeps"] = jnp.broadcast_to(hei, (n, hei.shape[0]))
@@ -542,6 +567,9 @@ class ExoEnv(brax_base.Env):
         info["truncation"] = f32(truncated)
         # Mean over the 2 kHz substeps of HEI^2: the RMS of Eq. (6) without aliasing.
         info["hei_sq_mean"] = jnp.where(finite, hei_sq_sum / cfg.substeps_per_step, 0.0)
+        if cfg.privileged_critic:
+            privileged = self._privileged(model, phys, hei, extra.get("variation"), extra.get("sensor_offset"))
+            info["privileged_obs"] = jnp.where(finite, privileged, 0.0)
         if cfg.record_substep_hei:
             info["hei_substeps"] = jnp.where(finite, substep_forces[0], 0.0)
             info["grf_substeps"] = jnp.where(finite, substep_forces[1], 0.0)
@@ -562,6 +590,27 @@ class ExoEnv(brax_base.Env):
     def _true_observation(self, phys, hei):
         """The 25 signals as they are (SI units, unscaled)."""
         return jnp.concatenate([physics.exo_joint_state(phys), hei]).astype(jnp.float32)
+
+    def _privileged(self, model, phys, hei, variation, sensor_offset):
+        """info["privileged_obs"] (EnvConfig.privileged_critic): the 25 true signals (over
+        observation_scale), the wearer's 7 joint angles less the exo's (over
+        ANGLE_ERROR_SCALE_RAD) and the wearer's rates, then the draw's features."""
+        signals = physics.exo_joint_state(phys)  # (14,) angle, rate pairs, gait.JOINT_NAMES order
+        human_angles, human_rates, _ = model.human_joint_motion(phys.time_s, phys.period_s, phys.phase0)
+        parts = [
+            self._true_observation(phys, hei) / self.obs_scale,
+            (human_angles - signals[0::2]) / ANGLE_ERROR_SCALE_RAD,
+            human_rates / RATE_SCALE_RAD_PER_S,
+        ]
+        if variation is not None:
+            parts.append(self._variation_features(variation, sensor_offset))
+        return jnp.concatenate(parts).astype(jnp.float32)
+
+    def _variation_features(self, variation, sensor_offset):
+        config = cast(randomize.RandomizationConfig, self.config.randomization)
+        return randomize.privileged_features(
+            config, cast(randomize.WearerPool, self.wearer_pool), variation, sensor_offset
+        )
 
     def _stacked(self, signals, earlier_obs, increment):
         """The observation (EnvConfig.observation_names) from this step's 25 signals, the

@@ -209,7 +209,11 @@ def test_an_action_latency_of_k_substeps_shifts_the_applied_target_by_k(interpol
 @pytest.fixture(scope="module")
 def sensor_env(model, pool):
     cfg = env_lib.EnvConfig(
-        substeps_per_step=SUBSTEPS, randomization=CONFIG, record_substep_physics=True, time_limit=False
+        substeps_per_step=SUBSTEPS,
+        randomization=CONFIG,
+        record_substep_physics=True,
+        time_limit=False,
+        privileged_critic=True,
     )
     env = env_lib.ExoEnv(cfg, model, pool)
     return env, jax.jit(env.reset_to), jax.jit(env.step)
@@ -274,3 +278,26 @@ def test_sensor_noise_offsets_and_drift_do_what_they_say(model, sensor_env):
     offsets = np.stack([s.pipeline_state.sensor_offset for s in drifting])
     np.testing.assert_allclose(np.stack([s.obs for s in drifting]) - exact, offsets, atol=1e-4)
     assert np.abs(offsets).max() <= 0.5 and np.abs(np.diff(offsets, axis=0)).max() > 0.05
+
+
+def test_the_critics_privileged_inputs_are_the_exact_on_time_signals_and_the_draw(model, pool, sensor_env):
+    env = sensor_env[0]
+    std = jnp.asarray(randomize.per_signal(0.01, 0.1, 2.0))
+    hidden = randomize.nominal(model).replace(obs_latency_substeps=jnp.int32(3), obs_noise_std=std, wearer_index=2)
+    s = _rollout(sensor_env, hidden, n_steps=2)[-1]
+    privileged = np.asarray(s.info["privileged_obs"])
+    assert privileged.shape == (env.privileged_observation_size,)
+    phys = s.pipeline_state.physics
+    varied = env.model_for(s.pipeline_state.variation)
+    hei, _ = varied.hei_and_back_gap(phys)
+    exact = np.concatenate([physics.exo_joint_state(phys), hei])
+    np.testing.assert_allclose(privileged[:25] * env.obs_scale, exact, rtol=1e-4, atol=1e-3)
+    assert np.abs(np.asarray(s.obs) - exact).max() > 1e-3  # the actor's view: late and noisy
+    error = (varied.human_angles(phys) - np.asarray(phys.exo_qpos)[2:]) / env_lib.ANGLE_ERROR_SCALE_RAD
+    np.testing.assert_allclose(privileged[25:32], error, rtol=1e-5, atol=1e-5)
+    features = privileged[25 + 2 * gait.NUM_JOINTS :]
+    stature, mass = POOL_WEARERS[2].stature_m, POOL_WEARERS[2].body_mass_kg
+    np.testing.assert_allclose(features[:2], [(stature - 1.678) / 0.2, (mass - 59.0) / 25.0], rtol=1e-5)
+    np.testing.assert_allclose(features[-2:], [3 / 8, 0.0])  # latencies over CONFIG's 8-substep maxima
+    noise = features[-(2 + 25 + 1 + 25) : -(2 + 25 + 1)]  # obs_noise_std over its maxima
+    np.testing.assert_allclose(noise, 1.0, rtol=1e-6)

@@ -81,6 +81,31 @@ class ChainEnv(_ProbeEnv):
         return self._state(jnp.ones((1,)), state.obs[0], done, {"steps": steps, "truncation": truncation})
 
 
+class HiddenContextChain(ChainEnv):
+    """ChainEnv's 2-step terminating episodes with a context c ~ U(-1, 1) drawn at reset,
+    paid as the reward of each step and shown only to the critic (info["privileged_obs"]).
+
+    With gamma = 0.5, Q(s=0, c) = 1.5 c and Q(s=1, c) = c: a critic that sees c learns both;
+    one that does not can only learn their means over c, 0. The target at s = 0 needs c at
+    the next state, so this checks next_privileged as well.
+    """
+
+    privileged_observation_size = 1
+
+    def __init__(self):
+        super().__init__(truncate=False)
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        context = jax.random.uniform(rng, (1,), minval=-1.0, maxval=1.0)
+        return state.replace(info={**state.info, "privileged_obs": context})
+
+    def step(self, state, action):
+        stepped = super().step(state, action)
+        context = state.info["privileged_obs"]
+        return stepped.replace(reward=context[0], info={**stepped.info, "privileged_obs": context})
+
+
 class CountingEnv(ChainEnv):
     """Counts how often `step` is traced (cf. Brax sac/train_test.py)."""
 
@@ -179,6 +204,8 @@ def test_target_and_losses_match_hand_computation():
         reward=jnp.asarray([1.0, -2.0, 0.5, 3.0], jnp.float32),
         next_obs=jnp.asarray(rng.normal(3.0, 2.0, (4, 2)), jnp.float32),
         terminated=jnp.asarray([0.0, 1.0, 0.0, 1.0], jnp.float32),
+        privileged=jnp.zeros((4, 0)),
+        next_privileged=jnp.zeros((4, 0)),
     )
     key = jax.random.key(42)
     noise = np.asarray(jax.random.normal(jax.random.clone(key), (4, 1), jnp.float32), np.float64)
@@ -222,7 +249,13 @@ def test_target_and_losses_match_hand_computation():
 def _transitions(values):
     v = jnp.asarray(values, jnp.float32)
     return replay.Transition(
-        obs=v[:, None], action=-v[:, None], reward=v, next_obs=v[:, None] + 0.5, terminated=jnp.zeros_like(v)
+        obs=v[:, None],
+        action=-v[:, None],
+        reward=v,
+        next_obs=v[:, None] + 0.5,
+        terminated=jnp.zeros_like(v),
+        privileged=jnp.zeros((v.shape[0], 0)),
+        next_privileged=jnp.zeros((v.shape[0], 0)),
     )
 
 
@@ -283,6 +316,23 @@ def test_truncation_bootstraps_and_termination_does_not(truncate, q1, q0):
     np.testing.assert_allclose(q[:, 1], q0, atol=0.1)
     assert metrics["termination_rate"] == (0.0 if truncate else 1.0)
     assert metrics["episode_length"] == 2.0 and metrics["episode_return"] == 1.0
+
+
+def test_a_privileged_critic_learns_the_value_of_what_only_it_sees():
+    config = learner.TD3Config(**TINY, gamma=0.5, seed=3)
+    env = HiddenContextChain()
+    ts, metrics = _train(env, config, chunks=2, iterations=150)
+    networks = learner.make_networks_for(1, 1, config, privileged_size=1)
+    context = np.linspace(-0.9, 0.9, 7, dtype=np.float32)[:, None]
+    for s, value in ((0.0, 1.5), (1.0, 1.0)):
+        obs = jnp.full_like(context, s)
+        q = networks.q(ts.learner.critic_params, ts.normalizer, obs, jnp.zeros_like(obs), jnp.asarray(context))
+        np.testing.assert_allclose(q, np.broadcast_to(value * context[:, 0], q.shape), atol=0.1)  # both critics
+    stored = np.asarray(ts.buffer.data.privileged[: int(ts.buffer.size), 0])
+    np.testing.assert_array_equal(stored, np.asarray(ts.buffer.data.next_privileged[: int(ts.buffer.size), 0]))
+    assert stored.min() < -0.8 and stored.max() > 0.8 and metrics["episode_length"] == 2.0
+    with pytest.raises(ValueError, match="1 privileged inputs; none given"):
+        networks.q(ts.learner.critic_params, ts.normalizer, obs, jnp.zeros_like(obs))
 
 
 # --- tracing, config ----------------------------------------------------------------------

@@ -225,6 +225,10 @@ class WearerPool:
         self._root_offset = jnp.stack([m.root_offset for m in models])
         self.stride_length_m = np.array([w.stride_length_m for w in self.wearers], np.float32)
         self.weight_n = np.array([m.weight_n for m in models], np.float32)
+        # (n, 4) stature m, mass kg, thigh and shank scales: the privileged features' body.
+        self.body = np.array(
+            [(w.stature_m, w.body_mass_kg, w.thigh_scale, w.shank_scale) for w in self.wearers], np.float32
+        )
 
     def __len__(self) -> int:
         return len(self.wearers)
@@ -352,6 +356,49 @@ def sample(
         action_latency_substeps=latency(config.action_latency_s),
     )
     return variation, period_s
+
+
+# Fixed scales of the privileged features (`privileged_features`): a factor's typical
+# deviation from nominal, so that each feature is O(1) over issue 15's ranges.
+_BODY_NOMINAL = np.array([constants.DEFAULT_STATURE_M, constants.DEFAULT_BODY_MASS_KG, 1.0, 1.0], np.float32)
+_BODY_SCALE = np.array([0.2, 25.0, 0.05, 0.05], np.float32)  # stature m, mass kg, thigh, shank
+
+
+def privileged_features(config: RandomizationConfig, pool: WearerPool, variation: Variation, sensor_offset):
+    """What an episode's draw hides from the policy, as a flat O(1) vector for an
+    asymmetric critic (env.EnvConfig.privileged_critic): the wearer's body (stature,
+    mass, thigh and shank scales), gait amplitudes and offsets, straps, cuffs, exo masses,
+    motors, joint and ground friction, the sensors' noise and current offsets, and both
+    latencies, each as its deviation from nominal over a fixed scale. Sensor figures and
+    latencies are relative to the config's maxima (0 where a maximum is 0)."""
+    v = variation
+    body = jnp.asarray(pool.body)[v.wearer_index]
+    noise_max = per_signal(config.angle_noise_rad, config.rate_noise_rad_per_s, config.hei_noise_n)
+    offset_max = per_signal(config.angle_offset_max_rad, config.rate_offset_max_rad_per_s, config.hei_offset_max_n)
+    relative = lambda x, bound: jnp.where(bound > 0, x / jnp.where(bound > 0, bound, 1.0), 0.0)
+    latency = lambda k, r: relative(jnp.asarray(k, jnp.float32), jnp.float32(substeps_of(r[1])))
+    parts = [
+        (body - _BODY_NOMINAL) / _BODY_SCALE,  # (4,)
+        (v.amplitude_scale - 1.0) / 0.2,  # (7,)
+        v.angle_offset_rad / math.radians(3.0),  # (7,)
+        (v.strap_stiffness_scale - 1.0) / 0.3,  # (10,)
+        (v.strap_damping_scale - 1.0) / 0.3,  # (10,)
+        v.cuff_offset_m / 0.02,  # (5,)
+        (v.exo_mass_scale - 1.0) / 0.2,  # (n_exo_bodies,)
+        (v.actuator_strength - 1.0) / 0.2,  # (4,)
+        v.joint_friction_nms_per_rad / 0.5,  # (6,)
+        ((v.ground_friction_scale - 1.0) / 0.4)[None],
+        relative(v.obs_noise_std, noise_max),  # (25,)
+        relative(v.hei_noise_fraction, jnp.float32(config.hei_noise_fraction))[None],
+        relative(sensor_offset, offset_max),  # (25,)
+        jnp.stack(
+            [
+                latency(v.obs_latency_substeps, config.obs_latency_s),
+                latency(v.action_latency_substeps, config.action_latency_s),
+            ]
+        ),
+    ]
+    return jnp.concatenate([jnp.ravel(x) for x in parts]).astype(jnp.float32)
 
 
 def apply(model: physics.CoupledModel, pool: WearerPool, variation: Variation) -> physics.CoupledModel:

@@ -10,7 +10,10 @@ The environment contract (Brax `brax.envs.base.Env`, unbatched; it is vmapped he
 `reset(rng) -> State`, `step(state, action) -> State`, flat `obs` of
 `observation_size`, `done = 1` on termination or time limit, and
 `info["truncation"] = 1` only on the time limit (absent: never truncates). `reset`
-and `step` must return states of the same pytree structure and dtypes.
+and `step` must return states of the same pytree structure and dtypes. An env with
+`privileged_observation_size` > 0 gives `info["privileged_obs"]` of that size, which
+the critics take beside the observation and the actor never sees (asymmetric
+actor-critic, Pinto et al. 2018).
 
 Devices: `make_train(env, config, mesh)` runs on the devices of a one-axis
 `jax.sharding.Mesh` (default: a mesh of one device, the same code). The env
@@ -175,9 +178,10 @@ def make_networks_for(
     action_size: int,
     config: TD3Config,
     mirror: Optional[tuple[Sequence[int], Sequence[int]]] = None,
+    privileged_size: int = 0,
 ) -> td3_networks.TD3Networks:
     """The config's networks; `mirror` (the env's `mirror_indices`) is used only, and
-    needed, with `config.mirror_actor`."""
+    needed, with `config.mirror_actor`; `privileged_size`: the critics' privileged inputs."""
     if config.mirror_actor and mirror is None:
         raise ValueError("TD3Config.mirror_actor needs an env with a left-right mirror (its mirror_indices)")
     return td3_networks.make_networks(
@@ -188,6 +192,7 @@ def make_networks_for(
         config.critic_hidden,
         config.normalize_observations,
         mirror if config.mirror_actor else None,
+        privileged_size,
     )
 
 
@@ -247,7 +252,8 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
     obs_size, action_size = env.observation_size, env.action_size
     if not isinstance(obs_size, int):
         raise ValueError(f"env.observation_size must be an int (flat obs), got {obs_size!r}")
-    networks = make_networks_for(obs_size, action_size, config, getattr(env, "mirror_indices", None))
+    privileged_size = int(getattr(env, "privileged_observation_size", 0))
+    networks = make_networks_for(obs_size, action_size, config, getattr(env, "mirror_indices", None), privileged_size)
     losses = td3_losses.make_losses(
         networks,
         gamma=config.gamma,
@@ -277,7 +283,9 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         return TrainState(
             learner=learner,
             normalizer=td3_networks.normalizer_init(obs_size),
-            buffer=replay.ReplayBuffer.create(config.buffer_capacity, obs_size, action_size, config.data_shards),
+            buffer=replay.ReplayBuffer.create(
+                config.buffer_capacity, obs_size, action_size, config.data_shards, privileged_size
+            ),
             env_state=reset_envs(jax.random.split(k_env, n)),
             episode_return=jnp.zeros((n,), jnp.float32),
             episode_length=jnp.zeros((n,), jnp.int32),
@@ -361,6 +369,11 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         uniform = jax.random.uniform(k_uniform, action.shape, minval=-a_max, maxval=a_max)
         return jnp.where(iteration < warmup_iterations, uniform, noisy)
 
+    def privileged_of(env_state):  # (n, privileged_size); (n, 0) without
+        if privileged_size:
+            return env_state.info["privileged_obs"]
+        return jnp.zeros((env_state.obs.shape[0], 0), jnp.float32)
+
     def iteration_step(carry, _):
         ts, acc = carry
         rng, k_act, k_reset, k_learn = jax.random.split(ts.rng, 4)
@@ -375,7 +388,15 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         truncation = stepped.info.get("truncation", jnp.zeros_like(done)).astype(jnp.float32)
         terminated = done * (1.0 - truncation)
         buffer = ts.buffer.insert(
-            replay.Transition(obs=obs, action=action, reward=reward, next_obs=stepped.obs, terminated=terminated)
+            replay.Transition(
+                obs=obs,
+                action=action,
+                reward=reward,
+                next_obs=stepped.obs,
+                terminated=terminated,
+                privileged=privileged_of(ts.env_state),
+                next_privileged=privileged_of(stepped),
+            )
         )
 
         finished = done > 0.5

@@ -15,7 +15,8 @@ from lehpa_mjx.td3 import replay
 
 
 class TD3Losses(NamedTuple):
-    target_q: Callable  # (target_actor, target_critic, normalizer, reward, next_obs, terminated, noise) -> (batch,)
+    # (target_actor, target_critic, normalizer, reward, next_obs, terminated, noise[, next_privileged]) -> (batch,)
+    target_q: Callable
     critic_loss: Callable  # (critic, target_actor, target_critic, normalizer, batch, rng) -> (loss, aux)
     actor_loss: Callable  # (actor, critic, normalizer, batch) -> loss
     polyak: Callable  # (target, online) -> target
@@ -39,7 +40,9 @@ def make_losses(
     """
     a_max = networks.action_scale
 
-    def target_q(target_actor_params, target_critic_params, normalizer, reward, next_obs, terminated, noise):
+    def target_q(
+        target_actor_params, target_critic_params, normalizer, reward, next_obs, terminated, noise, next_privileged=None
+    ):
         """y = r + gamma (1 - terminated) min_i Q_i'(s', clip(pi'(s') + eps, -a_max, a_max)).
 
         `noise` is standard normal of the action's shape; eps = clip(target_noise * a_max * noise,
@@ -49,7 +52,7 @@ def make_losses(
         eps = jnp.clip(target_noise * a_max * noise, -target_noise_clip * a_max, target_noise_clip * a_max)
         next_action = networks.policy(target_actor_params, normalizer, next_obs)
         next_action = jnp.clip(next_action + eps, -a_max, a_max)
-        next_q = jnp.min(networks.q(target_critic_params, normalizer, next_obs, next_action), axis=0)
+        next_q = jnp.min(networks.q(target_critic_params, normalizer, next_obs, next_action, next_privileged), axis=0)
         return reward + gamma * (1.0 - terminated) * next_q
 
     def critic_loss(
@@ -66,16 +69,17 @@ def make_losses(
                 batch.next_obs,
                 batch.terminated,
                 noise,
+                batch.next_privileged,
             )
         )
-        q = networks.q(critic_params, normalizer, batch.obs, batch.action)  # (2, batch)
+        q = networks.q(critic_params, normalizer, batch.obs, batch.action, batch.privileged)  # (2, batch)
         loss = jnp.sum(jnp.mean(jnp.square(q - y[None]), axis=1))
         return loss, {"q_mean": jnp.mean(q), "target_mean": jnp.mean(y)}
 
     def actor_loss(actor_params, critic_params, normalizer, batch: replay.Transition):
         """-mean Q1(s, pi(s))."""
         action = networks.policy(actor_params, normalizer, batch.obs)
-        return -jnp.mean(networks.q(critic_params, normalizer, batch.obs, action)[0])
+        return -jnp.mean(networks.q(critic_params, normalizer, batch.obs, action, batch.privileged)[0])
 
     def polyak(target_params, online_params):
         return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target_params, online_params)

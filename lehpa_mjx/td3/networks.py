@@ -152,6 +152,9 @@ class TD3Networks:
     critic_hidden: tuple[int, ...]
     normalize_observations: bool = True
     mirror: Optional[Mirror] = None  # set: the mirror-equivariant policy (module docstring)
+    # > 0: an asymmetric critic, Q(normalised obs ++ privileged, a); the privileged inputs
+    # (env.EnvConfig.privileged_critic) come scaled to O(1) and pass no normaliser.
+    privileged_size: int = 0
 
     @property
     def actor(self) -> Actor:
@@ -165,7 +168,7 @@ class TD3Networks:
         return self.actor.init(rng, jnp.zeros((1, self.observation_size), jnp.float32))
 
     def init_critic(self, rng: jax.Array):
-        obs = jnp.zeros((1, self.observation_size), jnp.float32)
+        obs = jnp.zeros((1, self.observation_size + self.privileged_size), jnp.float32)
         action = jnp.zeros((1, self.action_size), jnp.float32)
         return self.critic.init(rng, obs, action)
 
@@ -182,9 +185,15 @@ class TD3Networks:
         mirrored = cast(jax.Array, self.actor.apply(actor_params, self._inputs(normalizer, obs[..., obs_index])))
         return 0.5 * (action + mirrored[..., action_index])
 
-    def q(self, critic_params, normalizer: NormalizerState, obs, action) -> jax.Array:
-        """Both critics' values; (NUM_CRITICS, batch)."""
-        return cast(jax.Array, self.critic.apply(critic_params, self._inputs(normalizer, obs), action))
+    def q(self, critic_params, normalizer: NormalizerState, obs, action, privileged=None) -> jax.Array:
+        """Both critics' values; (NUM_CRITICS, batch). `privileged` (batch, privileged_size)
+        is needed, and used, only where privileged_size > 0."""
+        inputs = self._inputs(normalizer, obs)
+        if self.privileged_size:
+            if privileged is None:
+                raise ValueError(f"this critic takes {self.privileged_size} privileged inputs; none given")
+            inputs = jnp.concatenate([inputs, privileged], axis=-1)
+        return cast(jax.Array, self.critic.apply(critic_params, inputs, action))
 
 
 def make_networks(
@@ -195,6 +204,7 @@ def make_networks(
     critic_hidden: Sequence[int] = (512, 512),
     normalize_observations: bool = True,
     mirror: Optional[tuple[Sequence[int], Sequence[int]]] = None,  # a Mirror or its two indices
+    privileged_size: int = 0,
 ) -> TD3Networks:
     """Networks of the given widths (the paper's are 512/512); `mirror`: see TD3Networks."""
     if not actor_hidden or not critic_hidden:
@@ -210,4 +220,5 @@ def make_networks(
         critic_hidden=tuple(int(w) for w in critic_hidden),
         normalize_observations=bool(normalize_observations),
         mirror=mirror,
+        privileged_size=int(privileged_size),
     )

@@ -26,6 +26,10 @@ class Transition:
     reward: jax.Array  # (...,)
     next_obs: jax.Array  # (..., obs_size)
     terminated: jax.Array  # (...,) 1.0 on termination only, never on truncation
+    # The critic's privileged inputs at obs and next_obs (env.privileged_observation_size;
+    # size 0 without them).
+    privileged: jax.Array  # (..., privileged_size)
+    next_privileged: jax.Array  # (..., privileged_size)
 
 
 @struct.dataclass
@@ -44,7 +48,9 @@ class ReplayBuffer:
         return self.capacity // self.shards
 
     @classmethod
-    def create(cls, capacity: int, observation_size: int, action_size: int, shards: int = 1) -> "ReplayBuffer":
+    def create(
+        cls, capacity: int, observation_size: int, action_size: int, shards: int = 1, privileged_size: int = 0
+    ) -> "ReplayBuffer":
         """An empty float32 buffer of `capacity` transitions in `shards` equal blocks."""
         if capacity % shards:
             raise ValueError(f"buffer capacity {capacity} is not divisible by {shards} shards")
@@ -55,13 +61,15 @@ class ReplayBuffer:
             reward=jnp.zeros((capacity,), f32),
             next_obs=jnp.zeros((capacity, observation_size), f32),
             terminated=jnp.zeros((capacity,), f32),
+            privileged=jnp.zeros((capacity, privileged_size), f32),
+            next_privileged=jnp.zeros((capacity, privileged_size), f32),
         )
         zero = jnp.zeros((), jnp.int32)
         return cls(data=data, insert_index=zero, size=zero, shards=shards)
 
     def _blocks(self, x: jax.Array) -> jax.Array:
         """(shards * m, ...) -> (shards, m, ...): one row per shard."""
-        return x.reshape((self.shards, -1) + x.shape[1:])
+        return x.reshape((self.shards, x.shape[0] // self.shards) + x.shape[1:])  # no -1: size-0 fields
 
     def insert(self, batch: Transition) -> "ReplayBuffer":
         """Writes a batch (leading dim n <= capacity), overwriting the oldest slots; the
