@@ -252,8 +252,6 @@ def test_replay_shards_fill_and_sample_their_own_blocks():
             reward=values,
             next_obs=values[:, None],
             terminated=jnp.zeros(4),
-            privileged=jnp.zeros((4, 0)),
-            next_privileged=jnp.zeros((4, 0)),
         )
     )
     assert (int(buffer.size), int(buffer.insert_index)) == (2, 2)  # per block

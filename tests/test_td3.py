@@ -204,8 +204,6 @@ def test_target_and_losses_match_hand_computation():
         reward=jnp.asarray([1.0, -2.0, 0.5, 3.0], jnp.float32),
         next_obs=jnp.asarray(rng.normal(3.0, 2.0, (4, 2)), jnp.float32),
         terminated=jnp.asarray([0.0, 1.0, 0.0, 1.0], jnp.float32),
-        privileged=jnp.zeros((4, 0)),
-        next_privileged=jnp.zeros((4, 0)),
     )
     key = jax.random.key(42)
     noise = np.asarray(jax.random.normal(jax.random.clone(key), (4, 1), jnp.float32), np.float64)
@@ -249,13 +247,7 @@ def test_target_and_losses_match_hand_computation():
 def _transitions(values):
     v = jnp.asarray(values, jnp.float32)
     return replay.Transition(
-        obs=v[:, None],
-        action=-v[:, None],
-        reward=v,
-        next_obs=v[:, None] + 0.5,
-        terminated=jnp.zeros_like(v),
-        privileged=jnp.zeros((v.shape[0], 0)),
-        next_privileged=jnp.zeros((v.shape[0], 0)),
+        obs=v[:, None], action=-v[:, None], reward=v, next_obs=v[:, None] + 0.5, terminated=jnp.zeros_like(v)
     )
 
 

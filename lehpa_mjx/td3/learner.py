@@ -369,10 +369,8 @@ def make_train(env, config: TD3Config, mesh: Optional[jax.sharding.Mesh] = None)
         uniform = jax.random.uniform(k_uniform, action.shape, minval=-a_max, maxval=a_max)
         return jnp.where(iteration < warmup_iterations, uniform, noisy)
 
-    def privileged_of(env_state):  # (n, privileged_size); (n, 0) without
-        if privileged_size:
-            return env_state.info["privileged_obs"]
-        return jnp.zeros((env_state.obs.shape[0], 0), jnp.float32)
+    def privileged_of(env_state):  # (n, privileged_size); None without
+        return env_state.info["privileged_obs"] if privileged_size else None
 
     def iteration_step(carry, _):
         ts, acc = carry

@@ -12,6 +12,8 @@ mesh) inserts and samples never leave a device. All blocks fill at the same
 rate, so one insert index and fill level serve them all.
 """
 
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -26,10 +28,10 @@ class Transition:
     reward: jax.Array  # (...,)
     next_obs: jax.Array  # (..., obs_size)
     terminated: jax.Array  # (...,) 1.0 on termination only, never on truncation
-    # The critic's privileged inputs at obs and next_obs (env.privileged_observation_size;
-    # size 0 without them).
-    privileged: jax.Array  # (..., privileged_size)
-    next_privileged: jax.Array  # (..., privileged_size)
+    # The critic's privileged inputs at obs and next_obs (env.privileged_observation_size);
+    # None without them.
+    privileged: Optional[jax.Array] = None  # (..., privileged_size)
+    next_privileged: Optional[jax.Array] = None  # (..., privileged_size)
 
 
 @struct.dataclass
@@ -61,15 +63,15 @@ class ReplayBuffer:
             reward=jnp.zeros((capacity,), f32),
             next_obs=jnp.zeros((capacity, observation_size), f32),
             terminated=jnp.zeros((capacity,), f32),
-            privileged=jnp.zeros((capacity, privileged_size), f32),
-            next_privileged=jnp.zeros((capacity, privileged_size), f32),
+            privileged=jnp.zeros((capacity, privileged_size), f32) if privileged_size else None,
+            next_privileged=jnp.zeros((capacity, privileged_size), f32) if privileged_size else None,
         )
         zero = jnp.zeros((), jnp.int32)
         return cls(data=data, insert_index=zero, size=zero, shards=shards)
 
     def _blocks(self, x: jax.Array) -> jax.Array:
         """(shards * m, ...) -> (shards, m, ...): one row per shard."""
-        return x.reshape((self.shards, x.shape[0] // self.shards) + x.shape[1:])  # no -1: size-0 fields
+        return x.reshape((self.shards, -1) + x.shape[1:])
 
     def insert(self, batch: Transition) -> "ReplayBuffer":
         """Writes a batch (leading dim n <= capacity), overwriting the oldest slots; the

@@ -43,8 +43,6 @@ def main():
         reward=jnp.zeros((b,)),
         next_obs=jnp.zeros((b, OBS)),
         terminated=jnp.zeros((b,)),
-        privileged=jnp.zeros((b, 0)),
-        next_privileged=jnp.zeros((b, 0)),
     )
     critic_grad = jax.value_and_grad(losses.critic_loss, has_aux=True)
     actor_grad = jax.value_and_grad(losses.actor_loss)
