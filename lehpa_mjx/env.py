@@ -595,11 +595,11 @@ class ExoEnv(brax_base.Env):
         """info["privileged_obs"] (EnvConfig.privileged_critic): the 25 true signals (over
         observation_scale), the wearer's 7 joint angles less the exo's (over
         ANGLE_ERROR_SCALE_RAD) and the wearer's rates, then the draw's features."""
-        signals = physics.exo_joint_state(phys)  # (14,) angle, rate pairs, gait.JOINT_NAMES order
+        signals = self._true_observation(phys, hei)  # (25,): 7 (angle, rate) pairs (JOINT_NAMES), HEI
         human_angles, human_rates, _ = model.human_joint_motion(phys.time_s, phys.period_s, phys.phase0)
         parts = [
-            self._true_observation(phys, hei) / self.obs_scale,
-            (human_angles - signals[0::2]) / ANGLE_ERROR_SCALE_RAD,
+            signals / self.obs_scale,
+            (human_angles - signals[0 : 2 * gait.NUM_JOINTS : 2]) / ANGLE_ERROR_SCALE_RAD,
             human_rates / RATE_SCALE_RAD_PER_S,
         ]
         if variation is not None:

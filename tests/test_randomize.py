@@ -72,7 +72,7 @@ def test_every_draw_lies_in_its_range(model, pool):
     within(v.actuator_strength, *c.actuator_strength)
     within(v.joint_friction_nms_per_rad, *c.joint_friction_nms_per_rad)
     within(v.ground_friction_scale, *c.ground_friction_scale)
-    noise_max = np.asarray(randomize.per_signal(c.angle_noise_rad, c.rate_noise_rad_per_s, c.hei_noise_n))
+    noise_max = np.asarray(randomize.noise_maxima(c))
     within(v.obs_noise_std / noise_max, 0.0, 1.0)
     within(v.hei_noise_fraction, 0.0, c.hei_noise_fraction)
     within(v.obs_offset / v.obs_offset_max, -1.0, 1.0)
@@ -280,7 +280,7 @@ def test_sensor_noise_offsets_and_drift_do_what_they_say(model, sensor_env):
     assert np.abs(offsets).max() <= 0.5 and np.abs(np.diff(offsets, axis=0)).max() > 0.05
 
 
-def test_the_critics_privileged_inputs_are_the_exact_on_time_signals_and_the_draw(model, pool, sensor_env):
+def test_the_critics_privileged_inputs_are_the_exact_on_time_signals_and_the_draw(model, sensor_env):
     env = sensor_env[0]
     std = jnp.asarray(randomize.per_signal(0.01, 0.1, 2.0))
     hidden = randomize.nominal(model).replace(obs_latency_substeps=jnp.int32(3), obs_noise_std=std, wearer_index=2)

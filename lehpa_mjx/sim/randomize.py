@@ -298,6 +298,11 @@ def per_signal(angle, rate, hei_n):
     return jnp.asarray(np.concatenate([exo, hei]), jnp.float32)
 
 
+def noise_maxima(config: RandomizationConfig):
+    """(25,) the largest white-noise std of each observed signal (observation order)."""
+    return per_signal(config.angle_noise_rad, config.rate_noise_rad_per_s, config.hei_noise_n)
+
+
 def speed_change_room(speed_kmh, speed_range_kmh):
     """The largest slow-pace amplitude (fraction) that keeps `speed_kmh` x (1 +- a) inside
     `speed_range_kmh` (numpy or jnp)."""
@@ -331,7 +336,7 @@ def sample(
         frequency_hz=jnp.stack([u((), (0.05, 0.2)), u((), (0.35, 0.5)) / period_s]),
         phase_rad=u((N_PACE_TERMS,), (0.0, 2.0 * math.pi)),
     )
-    noise_max = per_signal(config.angle_noise_rad, config.rate_noise_rad_per_s, config.hei_noise_n)
+    noise_max = noise_maxima(config)
     offset_max = per_signal(config.angle_offset_max_rad, config.rate_offset_max_rad_per_s, config.hei_offset_max_n)
     latency = lambda r: jax.random.randint(next(keys), (), substeps_of(r[0]), substeps_of(r[1]) + 1)
     variation = Variation(
@@ -359,9 +364,15 @@ def sample(
 
 
 # Fixed scales of the privileged features (`privileged_features`): a factor's typical
-# deviation from nominal, so that each feature is O(1) over issue 15's ranges.
+# deviation from nominal, the half-width of its default range (issue 15's), so that each
+# feature is O(1) there whatever a config's own ranges.
 _BODY_NOMINAL = np.array([constants.DEFAULT_STATURE_M, constants.DEFAULT_BODY_MASS_KG, 1.0, 1.0], np.float32)
 _BODY_SCALE = np.array([0.2, 25.0, 0.05, 0.05], np.float32)  # stature m, mass kg, thigh, shank
+_DEFAULT_RANGES = RandomizationConfig()
+
+
+def _half_width(r) -> float:
+    return (r[1] - r[0]) / 2.0
 
 
 def privileged_features(config: RandomizationConfig, pool: WearerPool, variation: Variation, sensor_offset):
@@ -373,24 +384,23 @@ def privileged_features(config: RandomizationConfig, pool: WearerPool, variation
     latencies are relative to the config's maxima (0 where a maximum is 0)."""
     v = variation
     body = jnp.asarray(pool.body)[v.wearer_index]
-    noise_max = per_signal(config.angle_noise_rad, config.rate_noise_rad_per_s, config.hei_noise_n)
-    offset_max = per_signal(config.angle_offset_max_rad, config.rate_offset_max_rad_per_s, config.hei_offset_max_n)
+    d = _DEFAULT_RANGES
     relative = lambda x, bound: jnp.where(bound > 0, x / jnp.where(bound > 0, bound, 1.0), 0.0)
     latency = lambda k, r: relative(jnp.asarray(k, jnp.float32), jnp.float32(substeps_of(r[1])))
     parts = [
         (body - _BODY_NOMINAL) / _BODY_SCALE,  # (4,)
-        (v.amplitude_scale - 1.0) / 0.2,  # (7,)
-        v.angle_offset_rad / math.radians(3.0),  # (7,)
-        (v.strap_stiffness_scale - 1.0) / 0.3,  # (10,)
-        (v.strap_damping_scale - 1.0) / 0.3,  # (10,)
-        v.cuff_offset_m / 0.02,  # (5,)
-        (v.exo_mass_scale - 1.0) / 0.2,  # (n_exo_bodies,)
-        (v.actuator_strength - 1.0) / 0.2,  # (4,)
-        v.joint_friction_nms_per_rad / 0.5,  # (6,)
-        ((v.ground_friction_scale - 1.0) / 0.4)[None],
-        relative(v.obs_noise_std, noise_max),  # (25,)
+        (v.amplitude_scale - 1.0) / _half_width(d.amplitude_scale),  # (7,)
+        v.angle_offset_rad / d.angle_offset_rad,  # (7,)
+        (v.strap_stiffness_scale - 1.0) / _half_width(d.strap_stiffness_scale),  # (10,)
+        (v.strap_damping_scale - 1.0) / _half_width(d.strap_damping_scale),  # (10,)
+        v.cuff_offset_m / d.cuff_offset_m,  # (5,)
+        (v.exo_mass_scale - 1.0) / _half_width(d.exo_mass_scale),  # (n_exo_bodies,)
+        (v.actuator_strength - 1.0) / _half_width(d.actuator_strength),  # (4,)
+        v.joint_friction_nms_per_rad / d.joint_friction_nms_per_rad[1],  # (6,)
+        ((v.ground_friction_scale - 1.0) / _half_width(d.ground_friction_scale))[None],
+        relative(v.obs_noise_std, noise_maxima(config)),  # (25,)
         relative(v.hei_noise_fraction, jnp.float32(config.hei_noise_fraction))[None],
-        relative(sensor_offset, offset_max),  # (25,)
+        relative(sensor_offset, v.obs_offset_max),  # (25,) within the draw's drift bound
         jnp.stack(
             [
                 latency(v.obs_latency_substeps, config.obs_latency_s),
