@@ -28,10 +28,11 @@ test-all: lint
 	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q -n 2 --dist loadfile -m ""
 
 # ruff (format check, then lint) and mypy, configured in pyproject.toml (also pre-commit hooks:
-# .pre-commit-config.yaml; `ruff format lehpa_mjx tests` applies the format).
+# .pre-commit-config.yaml; `ruff format $(LINTED)` applies the format).
+LINTED := lehpa_mjx tests experiments/scripts
 lint: $(STAMP)
-	$(PY) -m ruff format --check lehpa_mjx tests
-	$(PY) -m ruff check lehpa_mjx tests
+	$(PY) -m ruff format --check $(LINTED)
+	$(PY) -m ruff check $(LINTED)
 	$(PY) -m mypy
 
 # A fresh environment from the newest allowed releases, frozen into constraints.txt; run

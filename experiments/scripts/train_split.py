@@ -3,7 +3,7 @@ preset at 16 384 envs with K = 16 (the preset), 8 and 1 gradient updates per ite
 one process, in turn; the slope over K is one update's time, the intercept the env step
 (physics, the policy's action, the replay insert and the resets):
 
-    python experiments/results/train_split_20261222/split.py OUT.json
+    python experiments/scripts/train_split.py OUT.json
 """
 
 import json

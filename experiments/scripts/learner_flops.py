@@ -1,7 +1,7 @@
 """Floating-point work of the paper learner's updates, from XLA's cost analysis of the
 traced loss gradients (batch 4096, paper networks 512/512; no device needed):
 
-    python experiments/results/train_split_20261222/learner_flops.py
+    python experiments/scripts/learner_flops.py
 
 One iteration of the paper preset is K = 16 critic updates and K / policy_delay = 8 actor
 updates (and target updates). Prints JSON: flops of each and of one iteration's updates.

@@ -1,10 +1,10 @@
 """Issue 11 diagnostic (2026-12-22): the oracle's HEI 20 ms residual against the policy
-rate. SPEC's PD law (P = 400 N m/rad, D = 2 N m s/rad, 100 N m), the ramped target and the
-oracle (the wearer's true angle `lookahead` ahead) are unchanged; only the substeps per
-policy step change (80: SPEC's 25 Hz). Two measured cycles per speed, as
+rate. The design's PD law (P = 400 N m/rad, D = 2 N m s/rad, 100 N m), the ramped target and
+the oracle (the wearer's true angle `lookahead` ahead) are unchanged; only the substeps per
+policy step change (80: the design's 25 Hz). Two measured cycles per speed, as
 `python -m lehpa_mjx.validate --policy`.
 
-    python experiments/results/policy_rate_20261222/rate.py 80:0.045 40:0.025 > rate.jsonl
+    python experiments/scripts/policy_rate.py 80:0.045 40:0.025 > rate.jsonl
     (SPEEDS="2.8 3.5 4.2 4.9 5.6" by default)
 """
 
