@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test test-all lint lock train tensorboard venv clean
+.PHONY: test test-all lint docs lock train tensorboard venv clean
 
 # constraints.txt pins every package to the versions the suite last passed with
 # (`make lock` refreshes it from the newest releases that pyproject.toml allows).
@@ -29,11 +29,16 @@ test-all: lint
 
 # ruff (format check, then lint) and mypy, configured in pyproject.toml (also pre-commit hooks:
 # .pre-commit-config.yaml; `ruff format $(LINTED)` applies the format).
-LINTED := lehpa_mjx tests experiments/scripts
+LINTED := lehpa_mjx tests experiments/scripts docs/hooks
 lint: $(STAMP)
 	$(PY) -m ruff format --check $(LINTED)
 	$(PY) -m ruff check $(LINTED)
 	$(PY) -m mypy
+
+# The docs site (mkdocs.yml) into site/; --strict: a broken link, anchor or repository path
+# fails the build, as in tests/test_docs.py.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict --site-dir site
 
 # A fresh environment from the newest allowed releases, frozen into constraints.txt; run
 # `make test` on the result before committing it.
