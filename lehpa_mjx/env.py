@@ -1,4 +1,4 @@
-"""The E2EDRL environment (SPEC §5) with Brax's API: `reset(rng)`, `step(state, action)`.
+"""The E2EDRL environment (docs/design.md, The control problem) with Brax's API: `reset(rng)`, `step(state, action)`.
 
 One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
   * observation (25): `physics.exo_joint_state` (14, constants.EXO_SIGNALS), then
@@ -20,7 +20,7 @@ One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
     low-pass, y <- y + alpha (u - y), alpha = 1 - exp(-2 pi f_c dt) (f_c =
     `filter_cutoff_hz`, default 0 = none). The previous target and y are in the
     env state and start at the exo angles on reset. `control="passive"` applies zero torque instead
-    (SPEC §5 passive mode: a zero increment is not zero torque).
+    (passive mode: a zero increment is not zero torque).
   * reward, Eq. (3)-(4): r = sum_i w_i exp(-sum_j k_ij (F_ij / Delta_ij)^2) with
     Table 3's w and k (constants.REWARD_*), on the HEI at the end of the policy
     step (`reward_hei="end"`, default), on their mean over its substeps
@@ -92,7 +92,7 @@ ANGLE_ERROR_SCALE_RAD = 0.1
 class EnvConfig:
     """Choices of the control problem; defaults in code, validated on construction.
 
-    PD defaults, chosen on this model (README, modelling choices): the exo joints'
+    PD defaults, chosen on this model (docs/modelling-choices.md): the exo joints'
     effective inertias are about 0.05 kg m^2 (knee) to 0.3 kg m^2 (hip), so with
     P = 400 N m/rad and D = 2 N m s/rad the explicit 2 kHz terms stay tiny (D dt / I
     <= 0.02, P dt^2 / I <= 0.004; stability needs < 2 and < 4). P sets the largest
@@ -102,7 +102,7 @@ class EnvConfig:
     step train of a held target out of the torque and the HEI.
     """
 
-    control: str = "pd"  # "pd" (Eq. (2)) or "passive" (zero torque, SPEC §5)
+    control: str = "pd"  # "pd" (Eq. (2)) or "passive" (zero torque, passive mode)
     pd_p_nm_per_rad: float = 400.0  # P of Eq. (2)
     pd_d_nms_per_rad: float = 2.0  # D of Eq. (2)
     torque_limit_nm: float = 100.0  # |tau| clip, on top of the model's actuator limits

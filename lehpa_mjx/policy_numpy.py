@@ -15,7 +15,7 @@ order, and the SHA-256 of policy.bin. The forward pass (format_version 3):
 and where the manifest has a `mirror` (a left-right symmetric policy), the mean of
 that action and the mirror image of the action of the mirrored observation:
 (action(obs) + action(obs[:, observation_index])[:, action_index]) / 2.
-n_obs is 25 (the signals of SPEC section 5) unless the manifest's observations
+n_obs is 25 (the signals of docs/design.md) unless the manifest's observations
 also list earlier steps' signals (suffix _t-k) and the last action (action_*).
 
     policy = load_flat("exported/")

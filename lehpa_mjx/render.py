@@ -5,7 +5,7 @@
 
 The pair seen from the side (the camera tracks the wearer's pelvis), the wearer
 semi-transparent over the exoskeleton. Arrows: each cuff's HEI force on the
-exoskeleton (back, thighs, shanks; SPEC §3 signs), length by force, colour by
+exoskeleton (back, thighs, shanks; signs of docs/design.md), length by force, colour by
 max_j |F_j| / Delta_j of the cuff's components (Delta: the policy's reward
 normaliser; green 0, yellow 0.5, red >= 1), and each exo foot's ground reaction
 force at its centre of pressure (blue). The overlay gives the time since the

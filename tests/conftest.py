@@ -12,7 +12,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 @pytest.fixture
 def key_reuse_checks():
-    """JAX's key-reuse checker on for the test (STYLE.md); a module opts in with
+    """JAX's key-reuse checker on for the test (docs/contributing.md); a module opts in with
     `pytestmark = pytest.mark.usefixtures("key_reuse_checks")`."""
     with jax.debug_key_reuse(True):
         yield

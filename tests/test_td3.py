@@ -360,5 +360,5 @@ def test_config_validation():
     assert config.tau == 1.0 and isinstance(config.tau, float)
     assert config.critic_hidden == (4, 4) and config.num_envs == 8
     assert learner.TD3Config.from_dict(json.loads(json.dumps(config.to_dict()))) == config
-    # The defaults are the paper's networks (SPEC section 6).
+    # The defaults are the paper's networks (docs/design.md, The learner).
     assert learner.TD3Config().actor_hidden == learner.TD3Config().critic_hidden == (512, 512)

@@ -1,6 +1,6 @@
-"""The simulation of the coupled human and exoskeleton (SPEC sections 1-4), with its data.
+"""The simulation of the coupled human and exoskeleton (docs/design.md), with its data.
 
-constants (every number of the paper and of SPEC.md), model (the MJCF), gait (the
+constants (every number of the paper and of the design), model (the MJCF), gait (the
 reference motion), contact and hei (the force laws), physics (one substep), passive
 (the benchmark), randomize (per-episode variation), calibrate and reconcile (fits of
 the foot geometry and the reference angles to subject01's walk). The MJCF, gait data,

@@ -1,4 +1,4 @@
-"""Foot geometry calibrated to subject01's walk (the consistent-geometry fix of SPEC §5).
+"""Foot geometry calibrated to subject01's walk (docs/modelling-choices.md, Foot geometry).
 
 The human's joints follow the reference gait exactly, so the height of each
 foot's lowest sole point relative to the hip is fixed by the leg and foot

@@ -1,4 +1,4 @@
-"""Every number of the paper and of SPEC.md, in one place.
+"""Every number of the paper and of the design (docs/design.md), in one place.
 
 Paper: "End-to-End High-Level Control of Lower-Limb Exoskeleton for Human
 Performance Augmentation Based on Deep Reinforcement Learning", IEEE Access
@@ -23,7 +23,7 @@ GAIT_DIR = MODELS_DIR / "gait"
 SCENE_XML = MODELS_DIR / "scene.xml"
 HUMAN_XML = MODELS_DIR / "human.xml"
 EXO_XML = MODELS_DIR / "exo.xml"
-# Delta measured on this model (the "measured" alternative of SPEC section 5): a copy of
+# Delta measured on this model (the "measured" alternative of docs/design.md): a copy of
 # passive.json's `delta_measured` (`python -m lehpa_mjx.sim.passive --out DIR` writes both).
 DELTA_MEASURED_JSON = MODELS_DIR / "delta_measured.json"
 RESULTS_DIR = REPO_DIR / "experiments" / "results"  # committed results (a checkout's): written only by --out
@@ -41,7 +41,7 @@ POLICY_DT_S = 0.040  # 25 Hz policy
 SUBSTEPS_PER_POLICY_STEP = 80  # POLICY_DT_S / PHYSICS_DT_S
 EPISODE_HORIZON_S = 5.0
 
-# --- gait and walking speed (SPEC section 2) ----------------------------------
+# --- gait and walking speed (docs/design.md) -----------------------------------
 # Walking speed = stride length / period: the reference stride is stretched in
 # time, its length fixed. Subject01's stride, 1.45 m on the treadmill (the belt
 # speed under the stance foot x the 1.234 s stride), over the stature of the
@@ -82,7 +82,7 @@ FOOT_DAMPING_NS_PER_M = 5e2
 # --- ground (paper section III.A.4) ----------------------------------------
 GROUND_STIFFNESS_N_PER_M = 2e4  # per contact point
 GROUND_DAMPING_NS_PER_M = 4e2  # per contact point
-# Hunt-Crossley normal law (SPEC §4: no force step at touchdown): the damping
+# Hunt-Crossley normal law (docs/design.md, Ground: no force step at touchdown): the damping
 # grows with penetration d, lambda d, and equals the paper's 4e2 N s/m at 1 cm,
 # about a loaded point's penetration in single stance.
 GROUND_HC_REFERENCE_PENETRATION_M = 0.01

@@ -1,4 +1,4 @@
-"""The exoskeleton's contact laws (SPEC section 4), as pure functions of the state.
+"""The exoskeleton's contact laws (docs/design.md, Ground), as pure functions of the state.
 
 Ground: at each contact point a Hunt-Crossley normal force k d + lambda d d'
 (continuous at touchdown, never pulling) and stick-slip friction: a tangential

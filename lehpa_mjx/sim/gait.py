@@ -1,4 +1,4 @@
-"""The human reference gait: one right stride as a periodic Fourier series (SPEC section 2).
+"""The human reference gait: one right stride as a periodic Fourier series (docs/design.md).
 
 Data: OpenSim gait10dof18musc, subject01 walking (models/gait/README.md). One
 right stride runs from a right heel strike to the next (vertical GRF of the

@@ -149,7 +149,7 @@ class ExoDesign:
     back_cuff_m: tuple = (-0.12, 0.25)  # back interface on the wearer's back
     thigh_cuff_fraction: float = 0.5  # of thigh length below the hip
     shank_cuff_fraction: float = 0.5  # of shank length below the knee
-    # Contact points along the sole, heel to toe, denser at the rocker ends; SPEC §4's
+    # Contact points along the sole, heel to toe, denser at the rocker ends; the ground law's
     # two rows (left and right edge of the sole) stand at the same x and z in this
     # planar model, so each site carries both rows' points (physics scales its
     # force by `contact_rows`). The sole's shape is FOOT_CALIBRATION's.

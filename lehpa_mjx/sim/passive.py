@@ -65,7 +65,7 @@ def passive_rollout(
 
 
 def termination_flags(infos, exo_pitch):
-    """Early-termination conditions of SPEC §5 at each recorded sample: (n_envs, T) bool."""
+    """Early-termination conditions (docs/design.md) at each recorded sample: (n_envs, T) bool."""
     return (np.abs(exo_pitch) > constants.MAX_ABS_EXO_PITCH_RAD) | (
         np.abs(infos.back_vertical_gap_m) > constants.MAX_BACK_VERTICAL_GAP_M
     )

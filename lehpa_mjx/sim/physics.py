@@ -1,4 +1,4 @@
-"""Hybrid inverse-forward dynamics of the coupled human and exoskeleton (SPEC §2-4).
+"""Hybrid inverse-forward dynamics of the coupled human and exoskeleton (docs/design.md).
 
 One substep (dt = 0.5 ms), pure and jittable, vmapped over environments:
   * the human's joint angles, rates and accelerations are the reference gait's at
@@ -12,7 +12,7 @@ One substep (dt = 0.5 ms), pure and jittable, vmapped over environments:
   * HEI forces are explicit spring-dampers between site pairs (paper Table 2),
     equal and opposite; the 11 reported components are forces on the exo, in
     the exo segment frames;
-  * ground contact is the penalty law of SPEC §4 at the exo contact points: a
+  * ground contact is the penalty law of docs/design.md at the exo contact points: a
     Hunt-Crossley normal force k d + lambda d d' (continuous at touchdown, never
     pulling) and stick-slip friction (a tangential spring-damper to a stick
     anchor, capped at mu_s N; beyond that the point slips with mu_k N and the
@@ -73,7 +73,7 @@ VARIED_FIELDS = frozenset(
 class PhysicsConfig:
     """Choices of the simulation core; the paper's coefficients are in constants."""
 
-    # "penalty" (SPEC §4, default) or "mujoco": MuJoCo's soft contact with its
+    # "penalty" (docs/design.md, Ground; default) or "mujoco": MuJoCo's soft contact with its
     # constraint solver, solref model.NATIVE_CONTACT_SOLREF (an acceleration-level
     # law, not the penalty law's N/m) and MuJoCo's pyramidal friction.
     contact: str = "penalty"
@@ -347,7 +347,7 @@ class CoupledModel:
         return jnp.zeros(self.mj_exo.nv).at[self.actuator_dof].add(torque)
 
     def ground_forces(self, pos, vel, anchor_x) -> GroundForces:
-        """contact.ground_forces with this model's sole and friction (SPEC §4)."""
+        """contact.ground_forces with this model's sole and friction (docs/design.md, Ground)."""
         return contact.ground_forces(
             pos,
             vel,

@@ -1,4 +1,4 @@
-"""Reference joint angles reconciled with subject01's ground forces (SPEC §5 fidelity).
+"""Reference joint angles reconciled with subject01's ground forces (docs/design.md, Fidelity).
 
 The human's joints follow the reference gait exactly and the ground is stiff (the
 paper's 2e4 N/m per point, 4e5 N/m under a flat foot), so a millimetre by which

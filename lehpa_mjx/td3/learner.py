@@ -88,7 +88,7 @@ class TD3Config:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "TD3Config":
-        """The defaults are the paper's learner (SPEC section 6); named variants are the JSON
+        """The defaults are the paper's learner (docs/design.md, The learner); named variants are the JSON
         configs of experiments/configs."""
         return config_util.strict_from_dict(cls, values)
 

@@ -1,4 +1,4 @@
-"""TD3 networks (SPEC section 6) and the running observation normaliser.
+"""TD3 networks (docs/design.md, The learner) and the running observation normaliser.
 
 Actor: obs -> h ReLU -> h ReLU -> action_size tanh, times `action_scale`.
 Critic (each of two): state -> h ReLU -> h (linear); action -> h (linear);
