@@ -18,9 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # XLA flags for a GPU backend, read when it starts (after this, unless the caller started
 # one already); a flag already in $XLA_FLAGS is left as the caller set it; the CPU ignores them.
 # Triton gemm off: every matmul is a cuBLAS call, which XLA autotunes in a fraction of the
-# time it spends searching Triton tilings. The paper preset's training chunk compiled in
-# 9.7 s against 47.7 s, training ran at 339 k against 362 k env steps/s (16 384 envs),
-# H200, 2026-12-22 (experiments/results/speed_20261222).
+# time it spends searching Triton tilings, for a few % of training speed (docs/performance.md).
 GPU_XLA_FLAGS = {"--xla_gpu_enable_triton_gemm": "false"}
 
 

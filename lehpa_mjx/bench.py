@@ -1,21 +1,13 @@
 """Benchmarks, with the device named; `--out experiments/results` records one (default runs/bench).
 
-  python -m lehpa_mjx.bench physics [--envs 1024 4096 16384 65536] [--substeps 400]
-      physics substeps per second of the full coupled model (passive torques),
-      vmapped over env counts, and single-thread C MuJoCo on the same MJCF.
-      --exo-dynamics planar mjx: each way of computing the exo's rigid-body terms
-      in turn, in one run (also for profile).
-  python -m lehpa_mjx.bench compile [--configs cpu paper]
-      seconds to trace and to compile the training chunk and the evaluation sweep, cold.
-  python -m lehpa_mjx.bench profile [--envs 16384] [--substeps 200] [--unrolls 2 4 8]
-      time and kernels per substep of each stage of the substep, and of the substep
-      with its scan unrolled (lehpa_mjx.bench_profile).
-  python -m lehpa_mjx.bench train [--envs ...] [--devices 1 2 4 8] [--configs best]
-      env steps/s and gradient updates/s of the whole jitted training iteration;
-      --devices: weak scaling over that many devices of the host, --envs per device
-      (written to bench_train_scaling_<device>.json).
-Times exclude compilation: each measurement runs once to compile, then is timed
-over `--repeats` calls (median), with block_until_ready.
+  physics   physics substeps/s of the coupled model (passive torques) at several env
+            counts, and single-thread C MuJoCo on the same MJCF;
+  compile   seconds to trace and to compile the training chunk and the sweep, cold;
+  profile   time and kernels per substep of each stage of the substep (bench_profile);
+  train     env steps/s and gradient updates/s of the jitted training iteration, and its
+            weak scaling over `--devices` (bench_train).
+Times exclude compilation: each measurement runs once to compile, then is timed over
+`--repeats` calls (median), with block_until_ready. Options: docs/commands.md.
 """
 
 import argparse

@@ -1,23 +1,15 @@
 """Where a physics substep's time goes (`python -m lehpa_mjx.bench profile`).
 
-Each stage of `CoupledModel.substep` runs alone in a lax.scan of `substeps` iterations,
-vmapped over `num_envs`, its output fed back into its input through a term too small to
-change anything (EPS x a sum of what it computed), so that XLA can neither drop the stage
-nor hoist it out of the loop:
-  human: the reference gait's angles, rates and accelerations and the human's sites and
-    their velocities (a jvp of the planar kinematics);
-  exo_kinematics: the exo's points, their Jacobians, M, the bias forces and the body
-    frames (`CoupledModel.exo_kinematics`: closed form, or MJX's general code with
-    `exo_dynamics="mjx"`);
-  interaction: the HEI, ground and knee-stop forces and the generalized damping, the exo
-    kinematics held fixed (the human's included, as in the substep);
-  integrate: the implicit step, (M + theta dt D) qacc = qfrc - bias by Cholesky, with M
-    and the bias held fixed;
-  substep: the whole substep, as `bench physics` runs it;
-and the whole substep again with the scan unrolled (`unrolls`). Per program: the time per
-substep of the whole batch, its share of the substep's, and the kernels of one substep:
-the operations of the loop body that XLA launches (fusions, custom calls and unfused
-ops; bookkeeping like tuples and bitcasts left out), counted in the optimized HLO.
+Each of `STAGES` runs alone in a lax.scan of `substeps` iterations, vmapped over
+`num_envs`, its output fed back into its input through a term too small to change
+anything (EPS x a sum of what it computed), so that XLA can neither drop the stage nor
+hoist it out of the loop: the human (reference gait, a jvp of its planar kinematics),
+the exo's kinematics (`CoupledModel.exo_kinematics`), the interaction (HEI, ground, knee
+stops, generalized damping; kinematics held fixed), the implicit step (M and the bias
+held fixed), and the whole substep, also with its scan unrolled (`unrolls`). Per
+program: the time per substep of the batch, its share of the substep's, and the
+kernels of one substep (the loop body's fusions, custom calls and unfused ops in the
+optimized HLO).
 """
 
 import functools

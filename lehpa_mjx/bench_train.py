@@ -5,9 +5,8 @@ One iteration = one env step of every env (80 physics substeps each), the replay
 insert, the resets of done envs and K gradient updates. Each env count compiles
 and runs one chunk of `iterations` iterations (the warm-up), then times
 `repeats` more chunks (median) with block_until_ready; compile is excluded.
-The learner config is that of `training.load_config(config)` (default: best.json on
-a GPU, cpu.json otherwise) with num_envs set, warmup_steps = 0 (every timed
-iteration does its K updates) and `config_overrides` applied.
+The learner config is `training.load_config(config)`'s (default: best.json on a GPU,
+cpu.json otherwise) with num_envs set, warmup_steps = 0 and `config_overrides` applied.
 
 `devices` (e.g. 1 2 4 8) measures weak scaling: on d devices (td3.make_train over
 td3.make_mesh(d), data_shards = d) every device keeps the work of one, so the env

@@ -3,16 +3,14 @@
 A second run (or a resume) on the same machine loads the compiled training step and
 sweep from disk instead of compiling them again. The directory is, in order:
 `$LEHPA_COMPILATION_CACHE` ("off" disables the cache), `.jax_cache/` in the repository
-of a source checkout, `~/.cache/lehpa_mjx/jax` otherwise. A cache directory the user
+of a source checkout, `~/.cache/lehpa_mjx/jax` otherwise; a cache directory the user
 already gave JAX (`jax_compilation_cache_dir`) is kept.
 
-The cache skips XLA's compile, not JAX's tracing, about 40 % of a cold compile here
-(MJX's kinematics, traced once per call site). So the long programs (the training
+The cache skips XLA's compile, not JAX's tracing, so the long programs (the training
 chunk and init, the sweeps) also keep their traced program in `traced/` beside it
-(`trace`: jax.export's serialized StableHLO), keyed by what they were traced
-from: a warm start reads the program in milliseconds, and its compile is a cache hit.
-The evaluation's passive/oracle baseline, a function of the env's config and model
-and the code, is kept there as well (`computed`).
+(`trace`: jax.export's serialized StableHLO), keyed by what they were traced from; the
+evaluation's passive/oracle baseline, a function of the env's config and model and the
+code, is kept there as well (`computed`). What it saves: docs/performance.md.
 """
 
 import functools

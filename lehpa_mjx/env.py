@@ -1,56 +1,16 @@
 """The E2EDRL environment (docs/design.md, The control problem) with Brax's API: `reset(rng)`, `step(state, action)`.
 
-One policy step (25 Hz) = `substeps_per_step` (80) physics substeps at 2 kHz:
-  * observation (25): `physics.exo_joint_state` (14, constants.EXO_SIGNALS), then
-    the 11 HEI components (constants.HEI_COMPONENTS), raw SI units, taken at the
-    end of the policy step (constants.OBSERVATION_NAMES). The TD3 learner has its
-    own running normaliser; `EnvConfig.scale_observations` offers fixed scales
-    (`observation_scale`) for agents that have none.
-  * action (4, constants.ACTION_JOINTS): angle increments, clipped to
-    +-constants.ACTION_SCALE_RAD (pi/10); with `normalized_actions` an action in
-    [-1, 1] is first multiplied by pi/10 (Brax agents' convention). The joint
-    target is theta_d = increment + the exo joint angle at the policy step.
-  * low-level control (paper Eq. (2)), every substep: the target's filter, then
-    joint PD tau = P (y - theta) - D theta_dot, clipped to +-`torque_limit_nm`
-    (and to the model's actuator limits). The filter (`target_interpolation`,
-    default "ramp"): y moves linearly from the previous step's theta_d to this
-    step's over the step's substeps (a first-order hold, i.e. a triangular FIR
-    low-pass of the 25 Hz targets, one policy step of delay); "hold" keeps
-    theta_d for the whole step. Either may pass on through a first-order
-    low-pass, y <- y + alpha (u - y), alpha = 1 - exp(-2 pi f_c dt) (f_c =
-    `filter_cutoff_hz`, default 0 = none). The previous target and y are in the
-    env state and start at the exo angles on reset. `control="passive"` applies zero torque instead
-    (passive mode: a zero increment is not zero torque).
-  * reward, Eq. (3)-(4): r = sum_i w_i exp(-sum_j k_ij (F_ij / Delta_ij)^2) with
-    Table 3's w and k (constants.REWARD_*), on the HEI at the end of the policy
-    step (`reward_hei="end"`, default), on their mean over its substeps
-    (`"mean"`, the HEI at the start of each substep), or on their RMS over its
-    substeps (`"rms"`: the exponent is then k mean(F^2) / Delta^2, the square
-    the evaluation's Eq. (6) integrates, short heel-strike peaks included). Delta: `"measured"` (0.9 x
-    the passive maximum of this model, models/delta_measured.json, written by
-    `python -m lehpa_mjx.sim.passive`) or `"paper"` (constants.PAPER_DELTA, Table 3).
-  * episode: reset at a uniform random phase in [0, 1) and period in
-    [PERIOD_MIN_S, PERIOD_MAX_S], human and exo in the same pose. Early
-    termination at the end of a policy step on |exo pitch| > pi/9, |back
-    vertical gap| > 0.3 m, or a non-finite physics state (`metrics["nonfinite"]`;
-    its obs and reward are then zeroed so that nothing non-finite reaches a
-    learner). The time limit (`horizon_s`, 5 s = 125 steps) is a truncation:
-    `done = 1` for both, `info["truncation"] = 1` only for the time limit.
-  * domain randomisation (`randomization`, off by default; lehpa_mjx.sim.randomize): each
-    reset draws a wearer from a pool, a gait, strap fit, exo, ground and sensor set
-    (`EnvPipelineState.variation`); every step runs the episode's model
-    (`model_for`), reports what the sensors would (noise, drifting offsets, latency)
-    and applies the target late by the drawn action latency (`delayed_targets`).
-  * no auto-reset: lehpa_mjx.td3 resets done envs itself (keeping the true last
-    observation); Brax agents wrap the env (`brax_training_env`).
-
-The env counts its own steps in `pipeline_state.step`: `info["steps"]` belongs to
-Brax's EpisodeWrapper, which adds to it after every step (an env-side count
-there would be counted twice).
-
-Built-in policies (pure functions of the env state): `passive_policy` (zero
-increments; use with `control="passive"` for zero torque) and `oracle_policy`
-(privileged: target = the human's true joint angle `oracle_lookahead_s` ahead).
+One policy step (25 Hz) is `substeps_per_step` (80) physics substeps at 2 kHz: the 25
+observed signals (constants.OBSERVATION_NAMES, SI units, at the step's end), 4 angle
+increments as the action (the joint target is increment + exo joint angle), the
+target's filter and the joint PD law every substep (Eq. (2)), the reward of Eq. (3)-(4),
+early termination, and the time limit as a truncation (`done = 1` for both,
+`info["truncation"] = 1` only for the time limit). `EnvConfig` holds every choice.
+No auto-reset: lehpa_mjx.td3 resets done envs itself, keeping the true last observation;
+Brax agents wrap the env (`brax_training_env`). The env counts its own steps in
+`pipeline_state.step` (`info["steps"]` is Brax's EpisodeWrapper's, which adds to it).
+Built-in policies: `passive_policy` (zero increments; zero torque with
+`control="passive"`) and `oracle_policy` (the wearer's true angle `oracle_lookahead_s` ahead).
 """
 
 import dataclasses

@@ -9,10 +9,8 @@ stopped after `--time-budget-s` of wall clock (compile, the passive baseline and
 evaluation included) or at `--max-env-steps` per seed, the paper's sweep every
 `--eval-every-s` seconds, and no checkpoints unless `--checkpoint-every-chunks N` (the
 replay buffers make them gigabytes, and --out is often a committed results folder).
---out receives what lehpa_mjx.training writes (its module docstring); summary.json
-gives the time to the paper's lambda* and, per seed and as mean and spread, the final
-and selected lambda* and whether the targets are met. `python -m lehpa_mjx.eval
---policy <out>` re-evaluates the exported best policy (with the cycle figures).
+--out receives what a training run writes (docs/getting-started.md); summary.json adds the
+time to the paper's lambda*, the final and selected lambda* and whether targets are met.
 """
 
 import argparse

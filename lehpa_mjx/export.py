@@ -4,38 +4,13 @@
   python -m lehpa_mjx.export --rehash DIR [DIR ...]
   python -m lehpa_mjx.export --bench DIR [--n 2000] [--results-dir experiments/results]
 
-SOURCE is a run directory (its `policy/`, else its latest checkpoint; with --step
-N, `checkpoints/N/`), a `checkpoints/` directory (latest step), one
-`checkpoints/<step>/` directory, or a `policy/` directory written by
-`td3.checkpoint.export_policy`. A checkpoint of lehpa_mjx.training holds every seed:
---seed K (default 0) picks one. The training config is the nearest config.json in
-SOURCE or up to three folders above it (--config overrides); td3_config.json
-beside it, where runs before lehpa_mjx.training wrote one, gives the learner's config.
-
-DIR receives:
-  policy.bin   every actor parameter and the normaliser, one little-endian float32
-               array, in this order (BIN_ORDER): obs_mean (n,), obs_std (n,),
-               obs_clip (1,), then per layer hidden_0/kernel (n, h0), hidden_0/bias
-               (h0,), ..., out/kernel (h_last, 4), out/bias (4,); kernels (in, out),
-               C order, y = x @ kernel + bias.
-  policy.json  the manifest (`build_manifest`): format_version, tensors (name,
-               shape, offset and size in float32 elements), layers and activations,
-               action_scale (rad), action_joints, observations (name, unit: n = 25,
-               or more with an observation history), mirror (a left-right symmetric
-               actor: the forward pass also runs on the mirrored observation), SHA-256
-               of policy.bin and policy.jax, the training config, source, versions,
-               and field_sha256: the SHA-256 of every other field, which every
-               loader checks (an edited field is refused, naming it).
-  policy.jax   the jit-compiled obs (b, n) -> action (b, 4) function, `jax.export`
-               serialised, batch-size polymorphic, parameters baked in as constants.
-
-Readers: `load_flat(DIR)` (numpy only, `lehpa_mjx.policy_numpy`, one copyable
-file), `load_jnp(DIR)` (policy.bin in jnp, what lehpa_mjx.eval runs) and
-`load_jax(DIR)` (policy.jax; policy.bin where this jax is older than the one that
-wrote policy.jax and cannot read it). `--rehash DIR` adds field_sha256 to an export
-of format_version 1 after checking that its policy.bin and training config give
-every other field. `--bench DIR` times single-observation inference of the numpy
-and jax readers and writes experiments/results/export_latency_<cpu>.json.
+DIR receives policy.bin (every parameter, one flat float32 array in BIN_ORDER),
+policy.json (the manifest, `build_manifest`, whose field_sha256 every loader checks) and
+policy.jax (the jitted function, `jax.export`ed, any batch size); the formats, the
+sources a policy is read from and the readers `load_flat` (lehpa_mjx.policy_numpy),
+`load_jnp` and `load_jax` are documented in docs/exports.md. `--rehash DIR` adds
+field_sha256 to an export of format_version 1 after checking that its policy.bin and
+training config give every other field; `--bench DIR` times the readers.
 """
 
 import argparse

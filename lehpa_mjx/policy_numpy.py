@@ -1,31 +1,16 @@
 """The exported high-level policy in plain numpy: policy.bin + policy.json -> action.
 
-Self-contained (numpy and the standard library only), so this one file can be
-copied into the exoskeleton's controller. Written by `lehpa_mjx.export`.
-
-policy.bin: one flat little-endian float32 array. policy.json (the manifest)
-names each tensor with its shape and offset (in float32 elements, C order),
-the layer order with activations, the action scale, the observation and action
-order, and the SHA-256 of policy.bin. The forward pass (format_version 3):
-
-    x = clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip)   # (n, n_obs)
-    for each layer: x = activation(x @ kernel + bias)           # kernel (in, out)
-    action = action_scale * x                                   # (n, 4), rad
-
-and where the manifest has a `mirror` (a left-right symmetric policy), the mean of
-that action and the mirror image of the action of the mirrored observation:
-(action(obs) + action(obs[:, observation_index])[:, action_index]) / 2.
-n_obs is 25 (the signals of docs/design.md) unless the manifest's observations
-also list earlier steps' signals (suffix _t-k) and the last action (action_*).
+Self-contained (numpy and the standard library only), so this one file can be copied into
+the exoskeleton's controller. Written by `lehpa_mjx.export`; the format: docs/exports.md.
+Forward pass: x = clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip), then x =
+activation(x @ kernel + bias) per layer, action = action_scale * x (rad); with a `mirror`,
+the mean of that action and the mirror image of the mirrored observation's. n_obs is 25
+(docs/design.md) unless the observations list earlier steps (_t-k) and the last action.
 
     policy = load_flat("exported/")
     action = policy(obs)  # obs (n_obs,) or (n, n_obs) -> (4,) or (n, 4) float32
 
-Every field of policy.json is covered by `field_sha256` (the SHA-256 of each
-field's canonical JSON) and validated before use, so an edited action scale,
-layer list or normaliser, or a manifest of the wrong shape, is refused with an
-error naming the file and the field. The hashes catch edits and corruption, not
-a forger: there is no secret key.
+Every field is hashed (`field_sha256`) and validated: an edited one is refused, named.
 """
 
 import hashlib

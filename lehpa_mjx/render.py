@@ -1,25 +1,16 @@
 """Render the coupled pair walking, with its forces: a video of any controller.
 
-  python -m lehpa_mjx.render --policy {passive,oracle,DIR} [--speed 4.2] [--cycles 2]
-                             [--compare passive] --out FILE.{mp4,gif}
+  python -m lehpa_mjx.render --policy {passive,oracle,DIR} [--compare passive] --out FILE.{mp4,gif}
 
-The pair seen from the side (the camera tracks the wearer's pelvis), the wearer
-semi-transparent over the exoskeleton. Arrows: each cuff's HEI force on the
-exoskeleton (back, thighs, shanks; signs of docs/design.md), length by force, colour by
-max_j |F_j| / Delta_j of the cuff's components (Delta: the policy's reward
-normaliser; green 0, yellow 0.5, red >= 1), and each exo foot's ground reaction
-force at its centre of pressure (blue). The overlay gives the time since the
-first rendered heel strike, the gait phase, the speed and the running lambda:
-Eq. (9)'s combination (left leg = right, Eq. (10)) of RMS so far of the
-controller / RMS so far of passive mode from the same start, HEI taken at every
-2 kHz substep as in lehpa_mjx.eval (1 for passive mode by definition).
-
-The rollout starts at right heel strike (phase 0) like the evaluation, runs
-`--warmup-cycles` unrendered, then `--cycles` cycles in real time: each frame is
-the physics state of the 0.5 ms substep nearest its time (never a policy-step
-sample), its forces computed from that state. `--compare passive` renders
-passive mode beside the policy, both from the same start. Renders headless
-(MUJOCO_GL=egl by default: Mesa's software EGL on a CPU-only machine).
+The pair from the side (the camera tracks the wearer's pelvis), the wearer
+semi-transparent over the exoskeleton. Arrows: each cuff's HEI force on the exoskeleton
+(signs of docs/design.md), colour by max_j |F_j| / Delta_j of its components (green 0,
+yellow 0.5, red >= 1), and each exo foot's ground reaction force at its centre of
+pressure (blue). The overlay: time, gait phase, speed and the running lambda (Eq. (9)
+of RMS so far against passive mode's from the same start, every 2 kHz substep). The
+rollout starts at right heel strike like the evaluation, runs `--warmup-cycles`
+unrendered, then each frame is the physics state of the 0.5 ms substep nearest its time.
+Headless (MUJOCO_GL=egl by default): docs/getting-started.md.
 """
 
 import argparse

@@ -20,9 +20,9 @@ RENAMED = {"global_ratio": "lambda_star"}
 
 class ScalarLog:
     """A tensorboardX SummaryWriter on `run_dir` (its event files beside log.csv), made in
-    the background once the future `after` (if any) is done: tensorboardX's import takes a
-    second or more (2.7 s on the H100 machine's host, where it also imports an installed
-    torch), which a run's start has no use for. Scalars written before it exists wait in
+    the background once the future `after` (if any) is done: tensorboardX's import takes
+    seconds where it imports an installed torch (docs/performance.md), which a run's start
+    has no use for. Scalars written before it exists wait in
     a queue."""
 
     def __init__(self, run_dir, flush_secs: int = 10, after=None):

@@ -4,20 +4,13 @@
                             [--resume RUN_DIR [--step N]] [--total-steps N] [--devices N]
                             [--no-progress]
 
---config: a name in experiments/configs/ (best, cpu, paper, ...), a path to a JSON
-file, or inline JSON; default: best.json on a GPU, cpu.json otherwise. A config has
-sections `env` (EnvConfig), `td3` (TD3Config; its defaults are the paper's learner), `run`
-(training.RunConfig: length, seeds, evaluation and checkpoint cadence, devices) and an
-optional `description`; unknown keys are a ValueError before anything compiles.
---resume continues a run exactly from its newest checkpoint that restores (a corrupt
-or partial one is named, set aside as <step>.corrupt, and the next older one used),
-with its saved config (--total-steps may extend it); --step N resumes from
-checkpoints/N instead, setting the newer ones aside as <step>.rolled_back.
---devices (run.devices) trains on that many devices of the backend; td3.data_shards
-must be a multiple of it, and a run may resume on another device count.
-RUN_DIR receives what lehpa_mjx.training writes (its module docstring): log.csv,
-curve.csv (lambda* of every evaluation), checkpoints/, the selected policy exported
-(policy.bin, policy.json, policy.jax), report.json, table.md and summary.json.
+--config: a name in experiments/configs/ (best, cpu, paper, ...), a JSON file or inline
+JSON (default: best.json on a GPU, cpu.json otherwise), with sections `env` (EnvConfig),
+`td3` (TD3Config), `run` (training.RunConfig) and an optional `description`; an unknown
+key is a ValueError before anything compiles. --resume continues a run exactly from its
+newest checkpoint that restores (--step N: from checkpoints/N); --devices trains on that
+many devices (td3.data_shards a multiple of it). What a run writes, resuming and rolling
+back: docs/getting-started.md.
 """
 
 import argparse

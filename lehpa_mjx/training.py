@@ -4,24 +4,13 @@ PureJaxRL's shape: the TD3 state of every seed is vmapped into one jitted chunk
 program (one seed is the N = 1 case), and the host only calls it, logs, evaluates
 and checkpoints between chunks:
   * `TrainConfig` (sections env, td3, run, description) and `load_config`;
-  * `train(env, td3_config, run_config, out_dir, evaluation=...)`: the host loop for
-    any Brax-API env; stops at `run.total_env_steps` per seed or after
-    `run.time_budget_s` of wall clock, whichever comes first; checkpoints every
-    `run.checkpoint_every_chunks` chunks (td3.checkpoint) and resumes exactly from one;
+  * `train(env, td3_config, run_config, out_dir, evaluation=...)`: the host loop for any
+    Brax-API env, to `run.total_env_steps` per seed or `run.time_budget_s` of wall clock,
+    checkpointing (td3.checkpoint) and resuming exactly from a checkpoint;
   * `run(config, out_dir)`: `train` on the E2EDRL env with the paper's evaluation
-    (lehpa_mjx.eval.selection: the walking-speed sweep every few chunks or seconds,
-    on an accelerator on the host's CPU beside training (`run.eval_on`), each seed's
-    best snapshot kept and exported), then the report and summary.json.
-
-Writes into out_dir: config.json, command.txt, log.csv (per chunk and seed: wall clock,
-env steps, training metrics; a mean over no finished episode is left empty) and its
-TensorBoard events, curve.csv and curve.png (every evaluation), checkpoints/<env
-steps>/, seed<k>/ (each seed's selected policy, exported), policy.bin/json/jax (the
-best seed's), report.json, table.md and figures (its evaluation), summary.json,
-timeline.json (lehpa_mjx.timeline; also written when a run stops before its results).
-Ctrl-C during training saves a checkpoint (where they are on), evaluates and exports
-what there is; during the first compile it stops at once with nothing to save but
-timeline.json.
+    (lehpa_mjx.eval.selection), then the report and summary.json.
+What out_dir receives (config, logs, curves, checkpoints, exports, report, timeline) and
+what Ctrl-C does: docs/getting-started.md.
 """
 
 import concurrent.futures
@@ -261,12 +250,10 @@ def _seeded(sharding: NamedSharding) -> NamedSharding:
 
 def over_seeds(fn, seeds: int, in_axes=0):
     """`fn` vmapped over a leading seed axis of its arguments (those `in_axes` maps) and
-    results. One seed is the same program unbatched, its axis dropped and added back: the
-    paper preset's chunk then traces in 4.3 s against 7.0 s, as vmap's batching re-traces
-    every scan body of the step and the updates; and the learner's lax.conds (warm-up,
-    delayed actor update, resets) stay conditionals, which vmap turns into selects that
-    compute both branches: best_cpu's chunk ran 401 against 317 env steps/s after the
-    warm-up, 3 x faster during it (2-core CPU, 2026-12-22)."""
+    results. One seed is the same program unbatched, its axis dropped and added back: vmap's
+    batching re-traces every scan body, and turns the learner's lax.conds (warm-up, delayed
+    actor update, resets) into selects that compute both branches (docs/performance.md,
+    The start of a run)."""
     if seeds > 1:
         return jax.vmap(fn, in_axes=in_axes)
 
@@ -499,19 +486,14 @@ def train(
         timeline.mark_when_done(compiled_chunk, "training chunk compiled")
         if evaluation is not None:
             # On the CPU the sweeps compile after the chunk: beside it they compete for the
-            # same cores and Python's lock, and delay training (timeline_cpu/). An
-            # accelerator's host has cores to spare for XLA's compiles, and there the first
-            # evaluation waits on the slowest program instead (robust's came at 114 s with
-            # all at once, at 350 s with the sweeps after the chunk: H100 then H200,
-            # 2026-12-15/21). There the evaluation sweep starts once the chunk is traced, so
-            # that its tracing does not hold up the chunk's, and the baseline at once: it
-            # must also run before the first evaluation, and on the device it runs while
-            # the chunk compiles (it started after the chunk's trace, and was the last
-            # program ready, 15 s after the chunk: H200, 2026-12-22). On the host's CPU
-            # (eval_on "host") the baseline compiles once the chunk has: beside the chunk's
-            # compile, its own (the largest of the host's programs) and its run slowed the
-            # chunk's from 6.7 s to 11.3 s (H100 host, 16 cores, 2026-12-22); training need
-            # not wait for it there, and the first evaluation waits only where it is late.
+            # same cores and Python's lock, and delay training. An accelerator's host has
+            # cores to spare, and there the first evaluation waits on the slowest program
+            # instead: the evaluation sweep starts once the chunk is traced (its tracing
+            # would hold up the chunk's), and the baseline at once (it runs on the device
+            # while the chunk compiles). On the host's CPU (eval_on "host") the baseline
+            # compiles once the chunk has, since beside it it slowed the chunk's compile;
+            # training need not wait for it there. Measurements: docs/performance.md and
+            # docs/history.md (the start of a run).
             after = compiled_chunk if on_cpu else chunk.traced
             baseline_after = compiled_chunk if on_cpu or evaluation.on_host else None
             started = evaluation.compile(programs.abstract_state, resume, after=after, baseline_after=baseline_after)
@@ -532,8 +514,7 @@ def train(
         if evaluation is not None and not on_cpu and not evaluation.on_host:
             # Training waits for the passive/oracle baseline, which the first evaluation needs:
             # beside the chunks on the same device stream each of its loop iterations waits
-            # behind theirs (about 30 s beside training in a warm run of the paper preset,
-            # H200). On the host's CPU it runs beside them.
+            # behind theirs (docs/history.md, 2026-12-21). On the host's CPU it runs beside them.
             evaluation.wait_for_baseline()
         return _loop(
             compiled_chunk,

@@ -1,28 +1,16 @@
 """Physics fidelity of the simulated walk, from per-substep data (never decimated).
 
-`python -m lehpa_mjx.validate --out DIR [--cycles 4]` writes DIR/validation.json
-and figures:
-  * passive-mode ground reaction force (GRF) of each exo foot against subject01's
-    measured GRF, both over body weight (the pair's weight for the simulation),
-    at subject01's own stride period: r, first and second vertical peaks and
-    their phases, the pair's maximum, stance and double-support fractions, the
-    horizontal force's r and peaks (`grf.png`);
-  * the human centre-of-mass vertical acceleration against the subject's
-    (measured GRF / mass - g) (`com_acceleration.png`);
-  * substep-to-substep oscillation (RMS of the residual about a 20 ms moving
-    mean) of each foot's vertical force and of every HEI component, and the
-    largest single-substep jump of a foot's force in the 30 ms after touchdown
-    (`substeps.png`: one touchdown, every 0.5 ms substep);
-  * a dt-halving table, 2 kHz against 4 kHz, at the five sweep speeds: RMS and
-    maximum of the 11 HEI components and the vertical GRF peaks;
-  * the geometric check: the two exo feet's lowest sole points in the data's
-    double support, simulated (passive, subject01's period: the exo's own pose,
-    each foot sunk by its load) and, for the record, kinematic (the exo in the
-    wearer's reference pose) (`geometry.png`).
-With `--policy DIR` (an exported policy), the oscillation measures also under the
-oracle and that policy, over the eval sweep (`controlled` in the JSON).
-Every bound of the physics-fidelity issue is in `BOUNDS`; `validation.json`
-says which hold.
+`python -m lehpa_mjx.validate --out DIR [--cycles 4] [--policy DIR]` writes
+DIR/validation.json and figures: passive mode's ground reaction force (GRF) of each exo
+foot against subject01's measured GRF at subject01's period (`grf.png`), the human
+centre of mass's vertical acceleration against the subject's (`com_acceleration.png`),
+the substep-to-substep oscillation (RMS about a 20 ms moving mean) of each foot's force
+and every HEI component and the largest jump after touchdown (`substeps.png`), a
+dt-halving table (2 against 4 kHz) at the five sweep speeds, and the two feet's lowest
+sole points in the data's double support (`geometry.png`). With `--policy` (an
+exported policy), the oscillation measures also under the oracle and that policy.
+Every bound is in `BOUNDS`, and `validation.json` says which hold; the figures and what
+they mean: docs/fidelity.md.
 """
 
 import argparse

@@ -7,15 +7,10 @@ are measured over `cycles` cycles: RMS of each HEI component, Eq. (6), from the
 HEI at every 2 kHz substep (`info["hei_sq_mean"]` of each policy step). The
 window is rounded to whole policy steps (40 ms; under 1 % of 5 cycles). An
 early termination anywhere in warm-up or window marks that speed as failed.
-
-The sweep is the nominal condition: the default wearer and gait, exact and instant
-sensors, whatever randomisation the env config names (lehpa_mjx.robustness runs
-the others).
-
-Controllers: passive (zero torque, the benchmark), oracle (privileged PD
-tracking of the human's joint angles) and the policy under test (obs -> action).
-The PD controllers share one vmapped batch over (controller, speed); passive
-runs beside them in the same program.
+The sweep is the nominal condition (lehpa_mjx.robustness runs the others).
+Controllers: passive (zero torque, the benchmark), oracle (privileged PD tracking of
+the human's joint angles) and the policy under test (obs -> action), in one vmapped
+batch over (controller, speed).
 """
 
 import dataclasses

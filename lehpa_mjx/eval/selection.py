@@ -185,10 +185,9 @@ class PaperEvaluation:
     Where evaluations run on the host (`evaluates_on_host`), `start` hands the policies'
     parameters to background threads, one per speed, and returns: the accelerator trains
     on meanwhile, and `collect` records what has finished. A batch of five speeds is
-    latency-bound on a GPU (2.3 s on an H100, 2.6 s on an H200) and an interruption of
-    training; on a CPU core one speed runs its 19 840 substeps in 0.5-0.7 s on an H100
-    machine's 16-core Xeon host (1.15 s on a 2-core AMD EPYC; 2026-12-22). Otherwise
-    `start` runs the vmapped sweep on the training device and records it before it returns."""
+    latency-bound on a GPU and stops training, where one speed runs fast on a CPU core
+    (docs/performance.md, Evaluations beside training). Otherwise `start` runs the vmapped
+    sweep on the training device and records it before it returns."""
 
     def __init__(self, env, config, name: str):
         self.env, self.config, self.name = env, config, name
@@ -298,8 +297,8 @@ class PaperEvaluation:
 
     def training_began(self, wall: float) -> None:
         """The first chunk is done (run clock `wall`): a fresh run's first evaluation by
-        time comes eval_every_s after it, not on the untrained policy (lambda* 5.4 for the
-        paper preset, 2.6 s of an H200's time that the first 30 s could not spare)."""
+        time comes eval_every_s after it, not on the untrained policy, whose result is known
+        and costs the start of a run its time (docs/performance.md)."""
         if self.last_wall == -math.inf:
             self.last_wall = wall
 

@@ -1,26 +1,16 @@
 """Foot geometry calibrated to subject01's walk (docs/modelling-choices.md, Foot geometry).
 
-The human's joints follow the reference gait exactly, so the height of each
-foot's lowest sole point relative to the hip is fixed by the leg and foot
-geometry. A geometry that the data do not support makes double support
-impossible or over-constrained: the feet fight through the stiff ground and
-foot springs. This fit takes subject01's joint angles (the reference series)
-and its measured pelvis trajectory (IK pelvis_tx, pelvis_ty, pelvis_tilt) and
-asks, at every phase of one stride:
-  * a loaded foot's lowest sole point lies at the floor, less the sinkage of a
-    loaded exo sole in the simulation (`STANCE_SINKAGE_M`), so that the swing
-    foot lands when the data's does;
-  * in the data's double support, both feet's do, at the same height;
-  * a swinging foot clears the floor by at least `SWING_CLEARANCE_M`.
-Free: thigh length (shank = thigh x 0.246 / 0.245, Drillis & Contini), ankle
-height, heel and toe ends of the sole, a parabolic rise at each end (heel
-rocker, toe spring), the sole's pitch about the ankle. Fixed: the hip centre
-in the pelvis frame (OpenSim gait2392's), the floor at the force plates'
-surface. The subject's stature is the fitted thigh / 0.245; model.FOOT_CALIBRATION
-holds the result as fractions of it.
-
-`python -m lehpa_mjx.sim.calibrate --out DIR` writes DIR/calibration.json: the fit,
-its residuals, the treadmill belt speed under the stance foot and the stride.
+The human's joints follow the reference gait exactly, so the leg and foot geometry alone
+fix where each foot's lowest sole point is; a geometry the data do not support makes
+double support impossible or over-constrained. This fit takes subject01's joint angles
+and measured pelvis trajectory (IK) and asks, at every phase of one stride: a loaded
+foot's lowest sole point at the floor less the simulated sinkage (`STANCE_SINKAGE_M`),
+both feet there in the data's double support, a swinging foot `SWING_CLEARANCE_M` clear.
+Free: thigh length (shank = thigh x 0.246 / 0.245, Drillis & Contini), ankle height, the
+sole's heel and toe ends, heel rocker, toe spring and pitch. The stature is the fitted
+thigh / 0.245; model.FOOT_CALIBRATION holds the result as fractions of it.
+`--out DIR` writes DIR/calibration.json: the fit, its residuals, the treadmill belt
+speed under the stance foot and the stride.
 """
 
 import argparse

@@ -1,27 +1,16 @@
 """The exoskeleton's rigid-body terms for one substep: point positions and Jacobians,
 mass matrix, bias forces and body frames (`ExoKinematics`).
 
-Two implementations of the same quantities:
-  * `PlanarExo` (default, `PhysicsConfig.exo_dynamics="planar"`): closed form for a
-    planar chain (slides along world x, z at the root, hinges about y), read from the
-    MJX model's arrays, so that per-episode masses, inertias, segment lengths and cuff
-    sites (lehpa_mjx.sim.randomize) act as they do in MuJoCo;
-  * `mjx_kinematics` (`exo_dynamics="mjx"`): MJX's general tree code (kinematics, com,
-    crb, rne), kept as the reference the closed form is tested against.
-Why the closed form: in a substep on the GPU, MJX's general code was 54 % of the time
-(81 of 119 kernels, H200, experiments/results/bench_profile_NVIDIA_H200.json) for a
-9-DOF chain whose every quantity is a sum of planar rotations.
-
-Planar identities used (phi_b: world pitch of body b, omega_b its rate, both linear in
-q and qd because every hinge axis is +-y):
-  * the Jacobian column of a point p for a hinge dof v is sign_v (r_z, -r_x), with
-    r = p - (origin of the dof's body), and for a root slide its world axis;
-  * M = sum_b m_b Jc_b' Jc_b + I_yy,b jw_b jw_b' + armature (Jc_b: the com's Jacobian,
-    jw_b: the body's angular Jacobian, constant);
-  * with qacc = 0 a point's acceleration is -sum_k omega_k^2 l_k over the links l_k
-    (world vectors) from the root to it, and the body's angular acceleration is 0, so
-    the bias forces (Coriolis, centrifugal, gravity: MuJoCo's qfrc_bias) are
-    sum_b m_b Jc_b' (a_b - g); the gyroscopic term omega x I omega has no y component.
+Two implementations of the same quantities: `PlanarExo` (default,
+`PhysicsConfig.exo_dynamics="planar"`), closed form for a planar chain read from the MJX
+model's arrays, so that per-episode masses, inertias, lengths and cuff sites act as in
+MuJoCo; and `mjx_kinematics` (`"mjx"`), MJX's general tree code, the reference the closed
+form is tested against. Why: MJX's general code was most of a substep's GPU time for a
+9-DOF chain whose every quantity is a sum of planar rotations (docs/history.md, 2026-12-21).
+Planar identities (phi_b, omega_b: body b's world pitch and rate, linear in q, qd): a
+point's Jacobian column for hinge v is sign_v (r_z, -r_x), r from the dof's body origin;
+M = sum_b m_b Jc_b' Jc_b + I_yy,b jw_b jw_b' + armature; at qacc = 0 a point accelerates
+by -sum_k omega_k^2 l_k over the links to it, so the bias is sum_b m_b Jc_b' (a_b - g).
 """
 
 from typing import NamedTuple

@@ -1,42 +1,16 @@
 """The human reference gait: one right stride as a periodic Fourier series (docs/design.md).
 
-Data: OpenSim gait10dof18musc, subject01 walking (models/gait/README.md). One
-right stride runs from a right heel strike to the next (vertical GRF of the
-right foot rising above 20 N); phase 0 = right heel strike, phase in cycles.
-
-Model joints, `JOINT_NAMES`, all in radians. MuJoCo world: x forward, z up,
-y = z x x to the walker's left; every hinge rotates about the y axis, and a
-positive rotation about +y turns +z towards +x (pitches a body forward).
-
-- trunk_pitch (pelvis and head-arms-trunk as one rigid segment, OpenSim
-  lumbar_extension is not used): + = forward lean = +y rotation of the trunk
-  in the world. trunk_pitch = -(pelvis_tilt - mean(pelvis_tilt)), the mean
-  taken over the stride, since OpenSim pelvis_tilt + = backward (nose-up) and
-  the trunk is to be level on average.
-- hip_r, hip_l: + = flexion (thigh swings forward) = -y rotation of the thigh
-  relative to the trunk. hip = hip_flexion + mean(pelvis_tilt): the offset
-  taken out of the trunk goes into both hips, so that each thigh keeps its
-  world orientation, thigh world y-angle = trunk_pitch - hip
-  (= -(pelvis_tilt + hip_flexion), independent of the offset).
-- knee_r, knee_l: + = flexion = +y rotation of the shank relative to the
-  thigh (shank world = thigh world + knee). knee = -knee_angle, because
-  OpenSim knee_angle is negative in flexion.
-- ankle_r, ankle_l: + = dorsiflexion (toes up) = -y rotation of the foot
-  relative to the shank (foot world = shank world - ankle). ankle = ankle_angle.
-
-So a MuJoCo hinge whose qpos equals these angles has axis +y (trunk, knees)
-or -y (hips, ankles).
-
-The recorded stride lasts about 1.234 s. Other walking speeds stretch it in
-time, the stride length fixed: speed = stride length / T
-(constants.speed_kmh_from_period, the wearer's stride model.Wearer.stride_length_m),
-phase = phase0 + t / T.
-
-The reference is the IK angles' series plus a small correction of the leg angles
-(models/gait/reference_correction.json, `python -m lehpa_mjx.sim.reconcile`) that makes
-them consistent with this model's segments and subject01's ground forces.
-
-Run `python -m lehpa_mjx.sim.gait --out DIR` for DIR/reference_gait.png.
+Data: OpenSim gait10dof18musc, subject01 walking (models/gait/README.md). One right
+stride runs from a right heel strike to the next (the right foot's vertical GRF rising
+above 20 N); phase 0 = right heel strike, phase in cycles. The model joints,
+`JOINT_NAMES`, in radians, come from OpenSim's IK columns by `SIGN_TABLE`: the trunk is
+level on average (the stride mean of pelvis_tilt moves into both hips, so each thigh
+keeps its world orientation) and OpenSim's knee_angle is negative in flexion. A MuJoCo
+hinge whose qpos equals these angles has axis +y (trunk, knees) or -y (hips, ankles).
+Other speeds stretch the 1.234 s stride in time, its length fixed (speed = stride / T);
+phase = phase0 + t / T. The reference adds a small correction of the leg angles
+(models/gait/reference_correction.json, lehpa_mjx.sim.reconcile) that makes them agree
+with this model's segments and subject01's ground forces. `--out DIR`: reference_gait.png.
 """
 
 import argparse

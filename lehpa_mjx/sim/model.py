@@ -1,29 +1,16 @@
 """MJCF of the wearer, the exoskeleton and the scene, generated with mujoco.MjSpec.
 
-Everything moves in the sagittal x-z plane (x forward, z up); every hinge
-turns about the world y axis. Sign conventions, shared by both models and by
-the reference gait (`lehpa_mjx.sim.gait`):
-  pitch  + = forward lean of the trunk      (hinge axis +y)
-  hip    + = flexion, knee moves forward    (hinge axis -y)
-  knee   + = flexion, foot moves backward   (hinge axis +y)
-  ankle  + = dorsiflexion, toes move up     (hinge axis -y)
-The root of each model is the trunk at the hip centre, on slides x and z
-and the pitch hinge; the human's root pose is its hip centre.
-
-Segment frames: each thigh/shank/foot body frame has its origin at its
-proximal joint, +z along the long axis towards the proximal joint (up when
-standing) and +x forward. The HEI components are taken on these axes
-(F_n along +x, F_t along +z; back F_S along the exo trunk +x, F_V along +z).
-
-Wearer: stature fractions (Drillis & Contini, tabulated by Winter) and de
-Leva (1996) segment parameters, `models/anthropometry/`. Only the human's
-segment masses and centres of mass enter the hybrid dynamics (its joints are
-prescribed, its root translation obeys the centre-of-mass equation); its
-inertias are given for completeness. Exoskeleton: `ExoDesign`, the one place
-for its masses and dimensions.
-
-`python -m lehpa_mjx.sim.model [--stature M --mass KG] [--out DIR]` writes
-human.xml, exo.xml and scene.xml (default: the committed files in models/).
+Everything moves in the sagittal x-z plane (x forward, z up); every hinge turns about the
+world y axis. Signs, shared by both models and the reference gait: pitch + = forward lean
+(hinge axis +y), hip + = flexion (-y), knee + = flexion (+y), ankle + = dorsiflexion (-y).
+Each model's root is the trunk at the hip centre, on slides x and z and the pitch hinge.
+Each thigh/shank/foot frame has its origin at its proximal joint, +z along the long axis
+towards it and +x forward; the HEI components are taken on these axes (F_n along +x, F_t
+along +z; the back's F_S along the exo trunk's +x, F_V along its +z). Wearer: stature
+fractions (Drillis & Contini, via Winter) and de Leva (1996) segment parameters,
+`models/anthropometry/`; only its segment masses and centres of mass enter the hybrid
+dynamics. Exoskeleton: `ExoDesign`, the one place for its masses and dimensions.
+`--stature M --mass KG --out DIR` writes human.xml, exo.xml and scene.xml (models/).
 """
 
 import argparse

@@ -1,36 +1,16 @@
 """Hybrid inverse-forward dynamics of the coupled human and exoskeleton (docs/design.md).
 
-One substep (dt = 0.5 ms), pure and jittable, vmapped over environments:
-  * the human's joint angles, rates and accelerations are the reference gait's at
-    the current time (inverse-dynamics joints); its root translation (x, z)
-    obeys the centre-of-mass equation  m a_com = sum F_HEI->human + m g,
-    with a_com = a_root + d^2/dt^2 c_rel(q_ref(t)) taken analytically;
-  * the exoskeleton (planar root x, z, pitch and six joints) is forward dynamics of
-    its MJCF: mass matrix, bias forces and site Jacobians in closed form for the
-    planar chain (`exo_dynamics.PlanarExo`, tested against MJX's general code), the
-    HEI and ground forces applied through the Jacobians, actuator torques as input;
-  * HEI forces are explicit spring-dampers between site pairs (paper Table 2),
-    equal and opposite; the 11 reported components are forces on the exo, in
-    the exo segment frames;
-  * ground contact is the penalty law of docs/design.md at the exo contact points: a
-    Hunt-Crossley normal force k d + lambda d d' (continuous at touchdown, never
-    pulling) and stick-slip friction (a tangential spring-damper to a stick
-    anchor, capped at mu_s N; beyond that the point slips with mu_k N and the
-    anchor follows). MuJoCo's own soft contact: `PhysicsConfig(contact="mujoco")`.
-  * a one-sided stop at each exo knee, just past the wearer's reference range.
-The force laws themselves are small pure functions: `hei.py` (the straps) and
-`contact.py` (ground and knee stop); this module gathers the points, Jacobians and
-parameters they act on.
-Integration: semi-implicit Euler with the velocity terms of every damper (HEI,
-ground, knee stop) taken implicitly, (M + theta dt D) dv = dt f (D = sum J' C J),
-so that no damper can go unstable at 2 kHz. theta = 1/2 (trapezoidal) centres the
-dampers at the substep's start, where the positions and the human's velocity are
-taken: second order in the dampers, A-stable (`PhysicsConfig.damper_theta`). The
-reported forces are the ones that acted (f - theta C J dv), equal and opposite
-between the pair.
-
-Public entry points: `CoupledModel` (built once), `reset`, `substep`,
-`hei_components`, `hei_and_back_gap`, `exo_joint_state`, `simulate`.
+One substep (dt = 0.5 ms), pure and jittable, vmapped over environments: the human's
+joints follow the reference gait exactly and its root translation obeys
+m a_com = sum F_HEI->human + m g (a_com = a_root + d^2/dt^2 c_rel(q_ref(t)), analytic);
+the exoskeleton (root x, z, pitch and six joints) is forward dynamics of its MJCF
+(`exo_dynamics`) under the actuators, the HEI straps (`hei.py`, equal and opposite; the
+11 components on the exo, in its segment frames), the ground (`contact.py`: Hunt-Crossley
+normal force and stick-slip friction at the exo contact points, or MuJoCo's soft contact
+with `PhysicsConfig(contact="mujoco")`) and a stop at each exo knee. Integration:
+semi-implicit Euler with every damper implicit, (M + theta dt D) dv = dt f (D = sum
+J' C J), theta = 1/2 (`PhysicsConfig.damper_theta`); the reported forces are the ones
+that acted (f - theta C J dv). Entry points: `CoupledModel`, `reset`, `substep`, `simulate`.
 """
 
 import copy

@@ -1,25 +1,16 @@
 """Domain randomisation: a different wearer, gait, fit, exoskeleton, ground and sensor
 set in every episode, drawn inside the one jitted, vmapped program (after MuJoCo
 Playground's `randomize.py`: per-episode model fields are arrays with a leading
-batch axis, never a recompile).
+batch axis, never a recompile). The ranges: docs/modelling-choices.md.
 
-Three pieces:
-  * `RandomizationConfig`: every range, a documented default (issue 15's ranges);
-  * `WearerPool`: the bodies. A wearer's geometry and masses come from the MjSpec
-    builder (lehpa_mjx.sim.model), which is host code, so `WearerPool.draw` builds a pool
-    of wearers once on the host (stature, mass and thigh/shank proportions drawn from
-    the config's ranges with its own seed) and stacks the model fields that differ
-    between them; an episode draws an index into the pool. `WearerPool.of` builds one
-    from given wearers (the robustness suite's named bodies);
-  * `Variation`: one episode's draw of everything else (continuous, in jit), and
-    `apply(model, pool, variation)`, the CoupledModel of that episode
-    (`CoupledModel.varied`), plus the sensor model the env applies to observations.
-
-Sensor model (env): obs = true signal (delayed by `obs_latency_substeps`) + offset +
-white noise of std `obs_noise_std` (HEI: + `hei_noise_fraction` |F|); the offset starts
-at `obs_offset` and drifts as a random walk of std `obs_drift_std` per sqrt(s), clipped to
-the config's `*_offset` bound. Action latency: the PD target follows its ramp
-`action_latency_substeps` substeps late.
+`RandomizationConfig` holds every range. `WearerPool`: a wearer's body comes from the
+MjSpec builder (host code), so a pool is built once (`draw`: stature, mass and leg
+proportions from the config's ranges; `of`: given wearers) and its differing model
+fields stacked; an episode draws an index. `Variation`: one episode's draw of everything
+else, and `apply(model, pool, variation)` its CoupledModel (`CoupledModel.varied`).
+Sensor model (env): obs = true signal (`obs_latency_substeps` late) + offset + white
+noise (`obs_noise_std`; HEI also `hei_noise_fraction` |F|), the offset a clipped random
+walk (`obs_drift_std` per sqrt(s)); the PD target is `action_latency_substeps` late.
 """
 
 import dataclasses

@@ -1,33 +1,16 @@
 """Reference joint angles reconciled with subject01's ground forces (docs/design.md, Fidelity).
 
-The human's joints follow the reference gait exactly and the ground is stiff (the
-paper's 2e4 N/m per point, 4e5 N/m under a flat foot), so a millimetre by which
-the angles and this model's segments disagree costs 0.1-0.4 body weights (BW).
-Subject01's IK angles (markers, another model's segments) are not consistent to
-that: with them the feet fight through the ground in double support (+-0.6 BW
-horizontally) and the pair's vertical force peaks at 1.93 BW (measured 1.29).
-
-As OpenSim's residual reduction (RRA) adjusts measured kinematics to measured
-forces, this fit adds a small smooth correction dq(phase) to the six leg angles
-(a Fourier series of the reference's harmonics) and solves, with it, for the
-root's trajectory over one stride at subject01's period, on the default wearer:
-  * the ground law of the simulation (physics.CoupledModel.ground_forces, taken
-    quasi-statically on the phase grid) gives each exo foot subject01's measured
-    vertical and horizontal force, scaled to the pair's weight;
-  * Newton for the pair: ground forces + weight = mass x centre-of-mass acceleration;
-  * small forces match too (square roots), so that feet land and lift when the data's do;
-  * a swinging foot clears the floor by SWING_CLEARANCE_M, and no knee is straighter
-    than the data's straightest;
-  * dq stays small (a prior of PRIOR_SCALE_RAD per coefficient, stiffer for the
-    higher harmonics).
-The exo lags the wearer through the HEI springs (a fraction of a mm at the feet,
-a few mm at its centre of mass); an outer loop simulates the corrected gait,
-measures those offsets, and refits with them (`--iterations`).
-
-`python -m lehpa_mjx.sim.reconcile --out DIR` writes DIR/reference_correction.json
-(the correction, which `gait.load_reference_gait` adds when it is in models/gait:
-`--install` puts it there) and DIR/reconciliation.json (the fit, its residuals and
-the simulated GRF measures after each iteration).
+With prescribed joints and a stiff ground, a millimetre by which the angles and this
+model's segments disagree costs 0.1-0.4 body weights (docs/modelling-choices.md). As OpenSim's
+residual reduction adjusts kinematics to forces, this fit adds a small smooth correction
+dq(phase) to the six leg angles (the reference's harmonics) and solves with it for the
+root's path over one stride, on the default wearer, so that: the simulation's ground law
+(quasi-static on the phase grid) gives each exo foot subject01's measured vertical and
+horizontal force, small forces included (square roots); Newton holds for the pair; a
+swinging foot clears the floor by SWING_CLEARANCE_M and no knee is straighter than the
+data's; dq stays small (PRIOR_SCALE_RAD). An outer loop refits with the exo's simulated
+lag (`--iterations`). `--out DIR` writes reference_correction.json (`--install`: into
+models/gait, where the gait adds it) and reconciliation.json.
 """
 
 import argparse

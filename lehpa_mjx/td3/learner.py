@@ -1,29 +1,16 @@
 """TD3 training, PureJaxRL style: `make_train` builds pure `init` and `train_chunk`
 functions over a vmapped Brax-API environment (the host loop that drives them is
-lehpa_mjx.training; checkpoints are td3/checkpoint.py).
-
-One iteration = one step of every env: exploration action, env step, store the
-transition with the TRUE next observation, reset the envs that are done (select
-between the stepped and a fresh state), then K gradient updates.
-
-The environment contract (Brax `brax.envs.base.Env`, unbatched; it is vmapped here):
-`reset(rng) -> State`, `step(state, action) -> State`, flat `obs` of
-`observation_size`, `done = 1` on termination or time limit, and
-`info["truncation"] = 1` only on the time limit (absent: never truncates). `reset`
-and `step` must return states of the same pytree structure and dtypes. An env with
-`privileged_observation_size` > 0 gives `info["privileged_obs"]` of that size, which
-the critics take beside the observation and the actor never sees (asymmetric
-actor-critic, Pinto et al. 2018).
-
-Devices: `make_train(env, config, mesh)` runs on the devices of a one-axis
-`jax.sharding.Mesh` (default: a mesh of one device, the same code). The env
-states and the replay data are split over the mesh on their leading axis;
-parameters, optimiser states, normaliser, counters and key are replicated. The
-math is fixed by `TD3Config.data_shards` alone: the envs and the buffer form that
-many groups, each sampled with its own key (replay.py), and the mesh size must
-divide it; so N devices compute what one device computes with the same config,
-up to the order of floating-point sums. The loss is a mean over the whole batch,
-so XLA all-reduces the gradients (and the normaliser's statistics) across devices.
+lehpa_mjx.training; checkpoints are td3/checkpoint.py). One iteration = one step of
+every env: exploration action, env step, store the transition with the TRUE next
+observation, reset the envs that are done, then K gradient updates.
+The env (Brax's `Env`, unbatched): `reset(rng)`, `step(state, action)`, flat `obs`,
+`done = 1` on termination or time limit, `info["truncation"] = 1` only on the time limit;
+with `privileged_observation_size` > 0, `info["privileged_obs"]` for the critics only
+(asymmetric actor-critic, Pinto et al. 2018). Devices: `make_train(env, config, mesh)`
+splits the env states and replay data over a one-axis mesh and replicates the rest; the
+math is fixed by `TD3Config.data_shards` alone (each shard samples with its own key;
+the mesh size divides it), so N devices compute what one computes, up to the order of
+floating-point sums.
 """
 
 import dataclasses
