@@ -162,6 +162,12 @@ def main(argv=None):
     parser.add_argument("--unrolls", type=int, nargs="*", default=[2, 4, 8], help="profile: scan unroll factors")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
+        "--subjects",
+        type=int,
+        nargs="+",
+        help="train: subject slots of the pool, one run each (e.g. 0 8: none, and 8 of the bundled subjects cycled)",
+    )
+    parser.add_argument(
         "--exo-dynamics",
         nargs="+",
         choices=exo_dynamics.EXO_DYNAMICS,
@@ -204,6 +210,7 @@ def main(argv=None):
             config=args.configs[0] if args.configs else None,
             **({"env_counts": tuple(args.envs)} if args.envs else {}),
             **({"devices": tuple(args.devices)} if args.devices else {}),
+            **({"subject_slots": tuple(args.subjects)} if args.subjects else {}),
         )
     data.update(
         device=device_description(),
@@ -214,6 +221,7 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     kind = jax.devices()[0].device_kind.replace(" ", "_")
     scaling = "_scaling" if args.what == "train" and args.devices else ""
+    scaling += "_subjects" if args.what == "train" and args.subjects else ""
     path = args.out / f"bench_{args.what}{scaling}_{kind}.json"
     path.write_text(json.dumps(data, indent=2))
     print(f"wrote {path}")

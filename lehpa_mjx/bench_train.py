@@ -8,11 +8,15 @@ and runs one chunk of `iterations` iterations (the warm-up), then times
 The learner config is `training.load_config(config)`'s (default: best.json on a GPU,
 cpu.json otherwise) with num_envs set, warmup_steps = 0 and `config_overrides` applied.
 
+`subject_slots` (e.g. 0 8) measures the cost of a pool of real walkers: each value k is a
+run of the config with `env.randomization.subjects` set to k slots (the bundled subjects,
+cycled), 0 keeping the config's own (lehpa_mjx.sim.randomize's pool of bodies alone).
 `devices` (e.g. 1 2 4 8) measures weak scaling: on d devices (td3.make_train over
 td3.make_mesh(d), data_shards = d) every device keeps the work of one, so the env
 count, the batch size and the buffer capacity are d times those of one device.
 """
 
+import dataclasses
 import statistics
 import time
 from typing import Mapping, Optional, Sequence
@@ -21,7 +25,7 @@ import jax
 
 from lehpa_mjx import env as env_lib
 from lehpa_mjx import td3
-from lehpa_mjx.sim import physics
+from lehpa_mjx.sim import physics, randomize, subject as subject_lib
 from lehpa_mjx import training
 
 DEFAULT_ENV_COUNTS = {"gpu": (1024, 4096, 16384), "cpu": (8, 32)}
@@ -34,13 +38,42 @@ def bench_train(
     config_overrides: Optional[Mapping] = None,
     config: Optional[str] = None,
     devices: Sequence[int] = (1,),
+    subject_slots: Sequence[int] = (0,),
 ) -> dict:
     """env steps/s and gradient updates/s per device count and env count (per device);
     plain JSON-able data."""
     name, base = training.load_config(config or training.default_config_name())
     env_counts = tuple(env_counts or DEFAULT_ENV_COUNTS["gpu" if training.on_gpu() else "cpu"])
     learner_base = {**base.td3.to_dict(), "warmup_steps": 0, **(config_overrides or {})}
-    env = env_lib.ExoEnv(base.env, physics.CoupledModel())
+    results = []
+    for slots in subject_slots:
+        env = env_lib.ExoEnv(_with_subjects(base.env, int(slots)), physics.CoupledModel())
+        for row in _bench_env(env, learner_base, env_counts, devices, iterations, repeats):
+            results.append({**row, "subject_slots": int(slots)})
+    return {
+        "config": name,
+        "device_kind": jax.devices()[0].device_kind,
+        "backend": jax.default_backend(),
+        "device_count": len(jax.devices()),
+        # batch_size and buffer_capacity per device (the rows have the global batch);
+        # data_shards is the row's device count.
+        "td3": {k: v for k, v in learner_base.items() if k not in ("num_envs", "data_shards")},
+        "substeps_per_step": base.env.substeps_per_step,
+        "results": results,
+    }
+
+
+def _with_subjects(env_config: env_lib.EnvConfig, slots: int) -> env_lib.EnvConfig:
+    """The env config with `slots` subject slots in its pool (0: as it is)."""
+    if slots == 0:
+        return env_config
+    names = subject_lib.bundled_names()
+    randomization = env_config.randomization or randomize.RandomizationConfig()
+    subjects = tuple(names[k % len(names)] for k in range(slots))
+    return dataclasses.replace(env_config, randomization=dataclasses.replace(randomization, subjects=subjects))
+
+
+def _bench_env(env, learner_base, env_counts, devices, iterations: int, repeats: int) -> list:
     results = []
     for d, n_per_device in ((int(d), int(n)) for d in devices for n in env_counts):
         n = d * n_per_device
@@ -87,14 +120,4 @@ def bench_train(
             flush=True,
         )
         del ts, metrics
-    return {
-        "config": name,
-        "device_kind": jax.devices()[0].device_kind,
-        "backend": jax.default_backend(),
-        "device_count": len(jax.devices()),
-        # batch_size and buffer_capacity per device (the rows have the global batch);
-        # data_shards is the row's device count.
-        "td3": {k: v for k, v in learner_base.items() if k not in ("num_envs", "data_shards")},
-        "substeps_per_step": env.config.substeps_per_step,
-        "results": results,
-    }
+    return results

@@ -27,7 +27,7 @@ from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 
 from lehpa_mjx import config_util, jax_util
-from lehpa_mjx.sim import constants, gait, physics, randomize
+from lehpa_mjx.sim import constants, gait, physics, randomize, subject as subject_lib
 
 CONTROL_MODES = ("pd", "passive")
 DELTA_KINDS = ("measured", "paper")
@@ -98,6 +98,9 @@ class EnvConfig:
     # the signals' response) that one 25-D observation cannot show.
     observation_history: int = 1
     observe_previous_action: bool = False
+    # The wearer: a subject folder or bundled name (lehpa_mjx.sim.subject), "" = subject01, the
+    # bundled default. Its body and gait make the model; Delta "measured" is the subject's own.
+    subject: str = ""
     # True: info["privileged_obs"] (privileged_observation_size,) holds what the policy cannot
     # sense, for an asymmetric critic (td3 feeds it to the critics only; the actor and
     # every export see `obs` alone): the 25 signals exact and undelayed, the wearer's
@@ -200,6 +203,7 @@ _RULES = {  # field: (type, check, what a valid value is)
     "observation_history": (int, lambda v: v >= 1, "an int >= 1"),
     "observe_previous_action": (bool, lambda v: True, "a bool"),
     "privileged_critic": (bool, lambda v: True, "a bool"),
+    "subject": (str, lambda v: True, "a subject folder or bundled name ('' = subject01)"),
 }
 
 
@@ -303,7 +307,8 @@ class ExoEnv(brax_base.Env):
         if not isinstance(config, EnvConfig):
             raise TypeError(f"config must be an EnvConfig, got {type(config).__name__}")
         self.config = config
-        self.model = model if model is not None else physics.CoupledModel()
+        self.subject = subject_lib.load(config.subject)
+        self.model = model if model is not None else subject_lib.coupled_model(self.subject)
         if config.randomization is None and wearer_pool is not None:
             raise ValueError("a wearer_pool needs EnvConfig.randomization (use RandomizationConfig() for the defaults)")
         self.wearer_pool = None
@@ -312,7 +317,9 @@ class ExoEnv(brax_base.Env):
             self.wearer_pool = wearer_pool or randomize.WearerPool.draw(
                 config.randomization, self.model.exo_design, self.model.config
             )
-        self.delta = load_delta(config.delta, config.delta_file or None)  # (11,)
+        self.delta = load_delta(config.delta, config.delta_file or self.subject.delta_path)  # (11,)
+        # Periods walk the default wearer's speeds on this model's stride.
+        self.period_scale = float(self.model.wearer.stride_length_m / constants.DEFAULT_STRIDE_LENGTH_M)
         self.obs_scale = observation_scale(self.delta)  # (25,)
         self.joint_dof = np.asarray(self.model.actuator_dof)  # (4,) exo qpos = qvel indices
         self.torque_limit = np.minimum(config.torque_limit_nm, np.asarray(self.model.actuator_limit)).astype(np.float32)
@@ -371,7 +378,7 @@ class ExoEnv(brax_base.Env):
             k_phase, k_period = jax.random.split(rng)
             phase0 = jax.random.uniform(k_phase, ())
             period = jax.random.uniform(k_period, (), minval=cfg.period_min_s, maxval=cfg.period_max_s)
-            return self.reset_to(phase0, period)
+            return self.reset_to(phase0, period * self.period_scale if self.period_scale != 1.0 else period)
         k_phase, k_speed, k_draw, k_sensor = jax.random.split(rng, 4)
         phase0 = jax.random.uniform(k_phase, ())
         speed_lo, speed_hi = cfg.speed_range_kmh

@@ -28,7 +28,7 @@ import numpy as np
 import tqdm
 
 from lehpa_mjx import cli, env as env_lib
-from lehpa_mjx.sim import constants, model as model_lib, physics
+from lehpa_mjx.sim import constants, model as model_lib, physics, subject as subject_lib
 
 # By name too: in Trajectory the field `physics` hides the module from the type checker.
 from lehpa_mjx.sim.physics import SubstepInfo
@@ -410,7 +410,7 @@ def render(
         raise ValueError(f"compare={compare!r}; choose one of {COMPARE_CHOICES}")
     if compare == "passive" and policy == "passive":
         raise ValueError("--compare passive needs a controller other than passive mode")
-    model = model or physics.CoupledModel()
+    model = model or subject_lib.coupled_model(subject_lib.load(env_config.subject))
     period = constants.period_from_speed_kmh(speed_kmh, model.wearer.stride_length_m)
     dt = model.dt
     interval = config.frame_interval_s(suffix)
@@ -471,6 +471,9 @@ def main(argv=None):
     parser.add_argument("--height", type=int, default=RenderConfig.height_px, help="frame height, px")
     parser.add_argument("--fps", type=float, default=RenderConfig.fps)
     parser.add_argument("--no-forces", action="store_true", help="no force arrows")
+    parser.add_argument(
+        "--subject", help="a subject folder or bundled name (default: the one the policy was trained on)"
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     from lehpa_mjx.eval.__main__ import BUILTIN, load_policy
@@ -481,10 +484,13 @@ def main(argv=None):
     if args.policy not in BUILTIN:
         policy_fn, identity, env_dict = load_policy(args.policy)
         kind, label = "policy", f"policy {pathlib.Path(args.policy).name}"
+    env_config = env_lib.EnvConfig.from_dict(env_dict)
+    if args.subject is not None:
+        env_config = dataclasses.replace(env_config, subject=args.subject)
     video = render(
         kind,
         policy_fn,
-        env_config=env_lib.EnvConfig.from_dict(env_dict),
+        env_config=env_config,
         speed_kmh=args.speed,
         cycles=args.cycles,
         warmup_cycles=args.warmup_cycles,

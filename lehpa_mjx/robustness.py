@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lehpa_mjx import cli, env as env_lib
-from lehpa_mjx.sim import constants, gait, model as model_lib, physics, randomize
+from lehpa_mjx.sim import constants, gait, model as model_lib, randomize, subject as subject_lib
 from lehpa_mjx import progress as progress_lib
 from lehpa_mjx.eval import metrics, protocol
 
@@ -46,8 +46,20 @@ class Condition:
     differ from `randomize.nominal` (host values)."""
 
     name: str
-    wearer: model_lib.Wearer = model_lib.Wearer()
+    body: tuple = ()  # ((Wearer field, value), ...): stature and mass as given, leg scales times the subject's
     fields: tuple = ()  # ((Variation field, value), ...)
+
+    def wearer(self, base: model_lib.Wearer) -> model_lib.Wearer:
+        """This condition's body: the subject's wearer `base` with `body` applied."""
+        return _body(base, **dict(self.body))
+
+
+def _body(base: model_lib.Wearer, **values) -> model_lib.Wearer:
+    """`base` with a stature, mass or leg scales (relative to base's, clipped to the model's range)."""
+    for leg in ("thigh_scale", "shank_scale"):
+        if leg in values:
+            values[leg] = float(np.clip(values[leg] * getattr(base, leg), 0.8, 1.2))
+    return dataclasses.replace(base, **values)
 
 
 def named_conditions(config: randomize.RandomizationConfig, n_harmonics: int, n_exo_bodies: int) -> list:
@@ -61,19 +73,19 @@ def named_conditions(config: randomize.RandomizationConfig, n_harmonics: int, n_
     out = [Condition("nominal")]
     lo, hi = c.stature_m
     out += [
-        Condition("stature_low", model_lib.Wearer(stature_m=lo)),
-        Condition("stature_high", model_lib.Wearer(stature_m=hi)),
+        Condition("stature_low", (("stature_m", lo),)),
+        Condition("stature_high", (("stature_m", hi),)),
     ]
     lo, hi = c.body_mass_kg
     out += [
-        Condition("mass_low", model_lib.Wearer(body_mass_kg=lo)),
-        Condition("mass_high", model_lib.Wearer(body_mass_kg=hi)),
+        Condition("mass_low", (("body_mass_kg", lo),)),
+        Condition("mass_high", (("body_mass_kg", hi),)),
     ]
     lo, hi = c.segment_scale
     out += [
-        Condition("legs_short", model_lib.Wearer(thigh_scale=lo, shank_scale=lo)),
-        Condition("legs_long", model_lib.Wearer(thigh_scale=hi, shank_scale=hi)),
-        Condition("thigh_long_shank_short", model_lib.Wearer(thigh_scale=hi, shank_scale=lo)),
+        Condition("legs_short", (("thigh_scale", lo), ("shank_scale", lo))),
+        Condition("legs_long", (("thigh_scale", hi), ("shank_scale", hi))),
+        Condition("thigh_long_shank_short", (("thigh_scale", hi), ("shank_scale", lo))),
     ]
     out += ends("gait_amplitude", "amplitude_scale", c.amplitude_scale, (n_j,))
     out += ends("gait_harmonics", "harmonic_scale", c.harmonic_scale, (n_harmonics, n_j))
@@ -160,10 +172,13 @@ def build_suite(
     seed: int = DEFAULT_SEED,
     speeds_kmh=constants.EVAL_SPEEDS_KMH,
     only: Optional[list] = None,
+    walker: Optional[subject_lib.Subject] = None,
 ) -> Suite:
     """Named conditions (optionally `only` those names) and `n_random` full random draws
-    (wearers drawn on the host with `seed`, everything else by `randomize.sample`)."""
-    nominal_model = physics.CoupledModel()
+    (wearers drawn on the host with `seed`, everything else by `randomize.sample`), around
+    `walker` (default subject01): its body is the nominal one, its gait every wearer's."""
+    walker = walker or subject_lib.default()
+    nominal_model = subject_lib.coupled_model(walker)
     n_bodies = nominal_model.mj_exo.nbody - 1
     named = named_conditions(config, nominal_model.gait.n_harmonics, n_bodies)
     if only:
@@ -173,23 +188,29 @@ def build_suite(
         named = [c for c in named if c.name in only]
     rng = np.random.default_rng(seed)
     u = lambda r: float(rng.uniform(r[0], r[1]))
-    random_wearers = [
-        model_lib.Wearer(u(config.stature_m), u(config.body_mass_kg), u(config.segment_scale), u(config.segment_scale))
-        for _ in range(n_random)
-    ]
+    base_wearer = walker.wearer
+    random_wearers = []
+    for _ in range(n_random):
+        stature, mass, thigh, shank = (
+            u(r) for r in (config.stature_m, config.body_mass_kg, *[config.segment_scale] * 2)
+        )
+        random_wearers.append(
+            _body(base_wearer, stature_m=stature, body_mass_kg=mass, thigh_scale=thigh, shank_scale=shank)
+        )
     wearers: list[model_lib.Wearer]
     wearers, index = [], {}
-    for w in [c.wearer for c in named] + random_wearers:
+    for w in [c.wearer(base_wearer) for c in named] + random_wearers:
         if w not in index:
             index[w] = len(wearers)
             wearers.append(w)
-    pool = randomize.WearerPool(wearers)
+    gaits = None if walker.is_default else [nominal_model.gait] * len(wearers)
+    pool = randomize.WearerPool(wearers, gaits=gaits)
     stride = pool.stride_length_m
 
     base = randomize.nominal(nominal_model)
     rows, periods = [], []
     for c in named:
-        w = index[c.wearer]
+        w = index[c.wearer(base_wearer)]
         row_periods = [constants.period_from_speed_kmh(v, float(stride[w])) for v in speeds_kmh]
         # Pace terms at fixed, typical frequencies: a 10 s speed cycle, a jitter over 2.5 strides.
         # (.replace: added by flax.struct.dataclass, which mypy does not see.)
@@ -464,6 +485,7 @@ def main(argv=None) -> int:
     parser.add_argument("--cycles", type=int, default=DEFAULT_CYCLES, help="measured cycles per speed (default 3)")
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
     parser.add_argument("--only", nargs="+", help="run only these named conditions")
+    parser.add_argument("--subject", help="the subject whose body and gait are nominal (default: the policy's own)")
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     from lehpa_mjx.eval import __main__ as eval_main
@@ -477,8 +499,17 @@ def main(argv=None) -> int:
     # The suite's ranges are the default's, whatever the policy was trained on (so
     # env_config.randomization is set below, which mypy cannot see).
     env_config = dataclasses.replace(env_config, randomization=randomize.RandomizationConfig())
+    if args.subject is not None:
+        env_config = dataclasses.replace(env_config, subject=args.subject)
+    walker = subject_lib.load(env_config.subject)
     started = time.time()
-    suite = build_suite(env_config.randomization, args.random, args.seed, only=args.only)  # type: ignore[arg-type]
+    suite = build_suite(
+        env_config.randomization,  # type: ignore[arg-type]
+        args.random,
+        args.seed,
+        only=args.only,
+        walker=walker,
+    )
     result = run_suite(policy_fn, suite, env_config, args.cycles, progress=True)
     if args.policy == "passive":  # passive against itself
         result["rms"][2] = result["rms"][0]
@@ -486,6 +517,7 @@ def main(argv=None) -> int:
     summary = summarise(suite, result)
     summary.update(
         policy=identity,
+        subject=walker.identity(),
         cycles=args.cycles,
         seed=args.seed,
         wall_clock_s=time.time() - started,

@@ -53,6 +53,7 @@ def test_each_named_condition_moves_its_own_factor(suite):
         not in (
             "wearer_pool_size",
             "wearer_pool_seed",
+            "subjects",  # the suite runs on one subject (robustness --subject), the conditions around it
             "speed_range_kmh",
             "drift_fraction_per_sqrt_s",
             "angle_offset_max_rad",

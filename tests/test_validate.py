@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from lehpa_mjx import validate
-from lehpa_mjx.sim import constants, physics
+from lehpa_mjx.sim import constants, physics, subject as subject_lib, validation
 
 jax.config.update("jax_debug_key_reuse", True)
 
@@ -22,19 +22,19 @@ def model():
 @pytest.fixture(scope="module")
 def natural(model):
     """Passive mode at subject01's stride period, every substep recorded."""
-    period = validate.natural_period_s()
-    infos = validate.passive_substeps(model, [period], CYCLES)
+    period = subject_lib.default().period_s
+    infos = validation.passive_substeps(model, [period], CYCLES)
     return period, jax.tree.map(lambda x: x[0], infos)
 
 
 def test_measured_forces_by_hand():
     """The data's normalisation: the mean total vertical force over the stride is one
     body weight; its stance and double-support fractions are the gait events'."""
-    data = validate.measured_forces()
+    data = subject_lib.default().measured_forces()
     assert data.vertical_bw.sum(1).mean() == pytest.approx(1.0, abs=1e-9)
     assert 650 < data.weight_n < 750  # subject01, about 73 kg
-    grid = validate.on_grid(data)
-    stance = validate.stance_mask(grid.vertical_bw, data.weight_n)
+    grid = validation.on_grid(data)
+    stance = validation.stance_mask(grid)
     assert stance[:, 0].mean() == pytest.approx(0.64, abs=0.01)
     assert (stance[:, 0] & stance[:, 1]).mean() == pytest.approx(0.27, abs=0.01)
 
@@ -45,17 +45,17 @@ def test_no_chatter_and_no_force_step_at_touchdown(model, natural):
     no substep adds more than a few per cent of body weight at touchdown (the landed
     damper law jumped 0.29-0.36 BW in one substep)."""
     period, info = natural
-    signals = validate.substep_signals(model, jax.tree.map(lambda x: x[None], info), [period], CYCLES)[0]
-    assert max(signals["oscillation_foot_bw"]) < validate.BOUNDS["oscillation_foot_bw"]
-    assert max(signals["oscillation_hei"].values()) < validate.BOUNDS["oscillation_hei_n"]
-    assert max(signals["alternation_foot_bw"]) < validate.BOUNDS["alternation_foot_bw"]
-    assert max(signals["alternation_hei"].values()) < validate.BOUNDS["alternation_hei_n"]
+    signals = validation.substep_signals(model, jax.tree.map(lambda x: x[None], info), [period], CYCLES)[0]
+    assert max(signals["oscillation_foot_bw"]) < validation.ALL_BOUNDS["oscillation_foot_bw"]
+    assert max(signals["oscillation_hei"].values()) < validation.ALL_BOUNDS["oscillation_hei_n"]
+    assert max(signals["alternation_foot_bw"]) < validation.BOUNDS["alternation_foot_bw"]
+    assert max(signals["alternation_hei"].values()) < validation.BOUNDS["alternation_hei_n"]
     assert max(signals["touchdown_jump_bw"]) < 0.05
     # The measure sees a real period-2 oscillation.
     t = np.arange(2000)
     chatter = 0.5 + 0.2 * (-1.0) ** t
-    assert validate.alternation(chatter[:, None])[0] == pytest.approx(0.4, rel=1e-6)
-    assert validate.oscillation(chatter[:, None], model.dt)[0] == pytest.approx(0.2, rel=0.05)
+    assert validation.alternation(chatter[:, None])[0] == pytest.approx(0.4, rel=1e-6)
+    assert validation.oscillation(chatter[:, None], model.dt)[0] == pytest.approx(0.2, rel=0.05)
 
 
 def test_geometry_allows_double_support(model, natural):
@@ -63,8 +63,9 @@ def test_geometry_allows_double_support(model, natural):
     stay within 1 cm of each other (landed model: 2.9-5.3 cm apart, with the wearer's
     pose)."""
     period, info = natural
-    check = validate.geometry_check(simulated=validate.simulated_sole_heights(model, info, period, CYCLES))
-    assert check["simulated_max_gap_m"] < validate.BOUNDS["double_support_height_gap_m"]
+    simulated = validation.simulated_sole_heights(model, info, period, CYCLES)
+    check = validate.geometry_check(subject_lib.default(), simulated)
+    assert check["simulated_max_gap_m"] < validation.ALL_BOUNDS["double_support_height_gap_m"]
     assert check["kinematic_max_gap_m"] < 0.02
 
 
@@ -73,8 +74,9 @@ def test_ground_reaction_force_against_subject01(model, natural):
     of the physics-fidelity issue (IK angles as measured gave vertical r 0.91, peaks
     +28 %, a 1.93 BW pair maximum, horizontal r 0.31 and peaks 4.8 x)."""
     period, info = natural
-    grf = validate.grf_comparison(validate.simulated_forces(model, info, period, CYCLES), validate.measured_forces())
-    b = validate.BOUNDS
+    sim = validation.simulated_forces(model, info, period, CYCLES)
+    grf = validation.grf_comparison(sim, subject_lib.default().measured_forces())
+    b = validation.ALL_BOUNDS
     for foot in grf["feet"].values():
         assert abs(foot["stance_fraction_sim"] - foot["stance_fraction_measured"]) <= b["stance_fraction_error"]
         assert foot["vertical_r"] >= b["vertical_r"]
@@ -85,8 +87,8 @@ def test_ground_reaction_force_against_subject01(model, natural):
         for p in ("first", "second"):
             shift = foot["peaks_sim"][p]["phase"] - foot["peaks_measured"][p]["phase"]
             assert abs((shift + 0.5) % 1.0 - 0.5) < 0.03  # phase is periodic
-    assert grf["double_support_sim"] >= b["double_support_fraction"]
-    assert grf["pair_max_bw_sim"] <= b["pair_max_bw"]
+    assert abs(grf["double_support_sim"] - grf["double_support_measured"]) <= b["double_support_error"]
+    assert abs(grf["pair_max_bw_sim"] - grf["pair_max_bw_measured"]) <= b["pair_max_error_bw"]
 
 
 def test_halving_dt_changes_little(model):
@@ -96,12 +98,13 @@ def test_halving_dt_changes_little(model):
     fine = physics.CoupledModel(config=physics.PhysicsConfig(dt_s=model.dt / 2))
     period = constants.period_from_speed_kmh(max(constants.EVAL_SPEEDS_KMH))
     rows = [
-        validate.substep_signals(m, validate.passive_substeps(m, [period], 2), [period], 2)[0] for m in (model, fine)
+        validation.substep_signals(m, validation.passive_substeps(m, [period], 2), [period], 2)[0]
+        for m in (model, fine)
     ]
-    table = validate.dt_table(rows[:1], rows[1:])[0]
-    assert max(abs(v) for v in table["hei_rms_change"].values()) < validate.BOUNDS["dt_rms_change"]
-    assert max(abs(v) for v in table["hei_max_change"].values()) < validate.BOUNDS["dt_max_change"]
-    assert max(abs(v) for v in table["grf_peak_change"]) < validate.BOUNDS["dt_grf_peak_change"]
+    table = validation.dt_table(rows[:1], rows[1:])[0]
+    assert max(abs(v) for v in table["hei_rms_change"].values()) < validation.BOUNDS["dt_rms_change"]
+    assert max(abs(v) for v in table["hei_max_change"].values()) < validation.BOUNDS["dt_max_change"]
+    assert max(abs(v) for v in table["grf_peak_change"]) < validation.BOUNDS["dt_grf_peak_change"]
 
 
 def test_damper_theta_is_validated():

@@ -16,9 +16,8 @@ import time
 import numpy as np
 
 from lehpa_mjx import env as env_lib
-from lehpa_mjx import validate
 from lehpa_mjx.eval import protocol
-from lehpa_mjx.sim import constants, physics
+from lehpa_mjx.sim import constants, physics, validation
 
 speeds = tuple(float(s) for s in os.environ.get("SPEEDS", "2.8 3.5 4.2 4.9 5.6").split())
 for substeps, lookahead in [(int(a), float(b)) for a, b in (arg.split(":") for arg in sys.argv[1:])]:
@@ -31,7 +30,7 @@ for substeps, lookahead in [(int(a), float(b)) for a, b in (arg.split(":") for a
     row = {"substeps_per_step": substeps, "policy_hz": 1.0 / (substeps * model.dt), "lookahead_s": lookahead}
     for i, speed in enumerate(speeds):
         hei = result.hei[oracle, i][np.repeat(result.measured[i], per_step)]  # (substeps, 11)
-        residual = validate.oscillation(hei, model.dt)
+        residual = validation.oscillation(hei, model.dt)
         row[f"{speed:g} km/h"] = {
             "largest_residual_n": float(residual.max()),
             "component": constants.HEI_COMPONENTS[int(residual.argmax())],

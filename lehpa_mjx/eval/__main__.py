@@ -6,6 +6,7 @@ prints the table.
 """
 
 import argparse
+import dataclasses
 import pathlib
 import sys
 import tempfile
@@ -14,7 +15,7 @@ import time
 import jax
 
 from lehpa_mjx import cli, env as env_lib
-from lehpa_mjx.sim import constants
+from lehpa_mjx.sim import constants, subject as subject_lib
 from lehpa_mjx.eval import metrics, protocol, report
 
 BUILTIN = ("passive", "oracle")
@@ -48,6 +49,21 @@ def load_policy(spec: str):
     return fn, identity, env_lib.recorded_env_dict(training.get("env", {}))
 
 
+def subject_note(walker, trained_on: str, env_dict: dict, builtin: bool) -> str:
+    """'' where the policy walks a subject it was trained on, else a sentence saying not."""
+    if builtin:
+        return ""
+    pool = tuple((env_dict.get("randomization") or {}).get("subjects") or ())
+    names = {subject_lib.DEFAULT_NAME if s in ("", subject_lib.DEFAULT_NAME) else pathlib.Path(s).name for s in pool}
+    trained_name = (
+        subject_lib.DEFAULT_NAME if trained_on in ("", subject_lib.DEFAULT_NAME) else pathlib.Path(trained_on).name
+    )
+    if walker.name == trained_name or walker.name in names:
+        return ""
+    seen = f"{trained_name}" + (f" and the pool {sorted(names)}" if names else "")
+    return f"Evaluated on subject {walker.name}, which the policy was not trained on (trained on {seen})."
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument(
@@ -56,6 +72,9 @@ def main(argv=None):
     parser.add_argument("--speeds", type=float, nargs="+", default=list(constants.EVAL_SPEEDS_KMH))
     parser.add_argument("--cycles", type=int, default=constants.EVAL_CYCLES)
     parser.add_argument("--out", type=pathlib.Path, default=constants.RUNS_DIR / "eval", help="default runs/eval")
+    parser.add_argument(
+        "--subject", help="a subject folder or bundled name to walk (default: the one the policy was trained on)"
+    )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     if len(args.speeds) != len(constants.EVAL_SPEED_WEIGHTS):
@@ -67,6 +86,10 @@ def main(argv=None):
     else:
         policy_fn, identity, env_dict = load_policy(args.policy)
     env_config = env_lib.EnvConfig.from_dict(env_dict)
+    trained_on = env_config.subject
+    if args.subject is not None:
+        env_config = dataclasses.replace(env_config, subject=args.subject)
+    walker = subject_lib.load(env_config.subject)
     start = time.time()
     result = protocol.run_sweep(
         policy_fn,
@@ -97,6 +120,8 @@ def main(argv=None):
             )
         )
     )
+    summary["subject"] = walker.identity()
+    summary["subject_note"] = subject_note(walker, trained_on, env_dict, args.policy in BUILTIN)
     summary["wall_clock_s"] = elapsed
     summary["device"] = jax.devices()[0].device_kind
     args.out.mkdir(parents=True, exist_ok=True)

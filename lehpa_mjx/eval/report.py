@@ -93,6 +93,10 @@ def format_table(summary):
     policy = summary["policy"]
     policy_str = policy if isinstance(policy, str) else json.dumps(policy, sort_keys=True)
     lines = ["# HEI force ratios (paper Table 4 layout)", "", f"Policy: `{policy_str}`", ""]
+    if "subject" in summary:
+        lines += [f"Subject: {summary['subject']['name']} (sha256 {summary['subject']['sha256'][:12]})", ""]
+    if summary.get("subject_note"):
+        lines += [f"**{summary['subject_note']}**", ""]
     if not summary["all_speeds_completed"]:
         failed = ", ".join(f"{s:g}" for s in summary["terminated_speeds_kmh"])
         lines += [

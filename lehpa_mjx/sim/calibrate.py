@@ -1,16 +1,17 @@
-"""Foot geometry calibrated to subject01's walk (docs/modelling-choices.md, Foot geometry).
+"""Leg and foot geometry calibrated to a subject's walk (docs/modelling-choices.md, Foot geometry).
 
-The human's joints follow the reference gait exactly, so the leg and foot geometry alone
-fix where each foot's lowest sole point is; a geometry the data do not support makes
-double support impossible or over-constrained. This fit takes subject01's joint angles
-and measured pelvis trajectory (IK) and asks, at every phase of one stride: a loaded
-foot's lowest sole point at the floor less the simulated sinkage (`STANCE_SINKAGE_M`),
-both feet there in the data's double support, a swinging foot `SWING_CLEARANCE_M` clear.
-Free: thigh length (shank = thigh x 0.246 / 0.245, Drillis & Contini), ankle height, the
-sole's heel and toe ends, heel rocker, toe spring and pitch. The stature is the fitted
-thigh / 0.245; model.FOOT_CALIBRATION holds the result as fractions of it.
-`--out DIR` writes DIR/calibration.json: the fit, its residuals, the treadmill belt
-speed under the stance foot and the stride.
+The human's joints follow the reference gait exactly, so the height of each foot's
+lowest sole point relative to the hip is fixed by the leg and foot geometry. A geometry
+that the data do not support makes double support impossible or over-constrained: the
+feet fight through the stiff ground and foot springs. This fit takes a stride's joint
+angles and its measured pelvis path (IK pelvis_tx, pelvis_ty, pelvis_tilt) and asks, at
+every phase: a loaded foot's lowest sole point lies at the floor, less the sinkage of a
+loaded exo sole (`STANCE_SINKAGE_M`, scaled with the pair's weight); in double support
+both feet's do; a swinging foot clears the floor by `SWING_CLEARANCE_M`. Free: thigh
+length (shank = thigh x 0.246 / 0.245), ankle height, the sole's heel and toe ends, a
+parabolic rise at each (heel rocker, toe spring), the sole's pitch about the ankle.
+`python -m lehpa_mjx.sim.calibrate --out DIR` fits subject01 (model.FOOT_CALIBRATION
+holds its result); an imported subject's fit is in its folder's calibration.json.
 """
 
 import argparse
@@ -24,19 +25,24 @@ import numpy as np
 from scipy import interpolate, optimize
 
 from lehpa_mjx import cli
-from lehpa_mjx.sim import constants, gait, model as model_lib
+from lehpa_mjx.sim import constants, gait, model as model_lib, opensim, stride as stride_lib
 
 SHANK_PER_THIGH = model_lib.STATURE_FRACTIONS["shank"] / model_lib.STATURE_FRACTIONS["thigh"]
-HIP_IN_PELVIS_M = (-0.0707, -0.0661)  # OpenSim gait2392 hip joint centre in the pelvis frame (x fwd, y up)
-FLOOR_M = -0.0075  # the force plates' surface (centre-of-pressure height in the GRF file)
+# The hip joint centre in the pelvis frame (x forward, y up) of the generic models, and
+# the statures they are scaled from: gait2392's (gait10dof18musc, gait2354/2392: knee_angle
+# negative in flexion) and Rajagopal 2016's (AddBiomechanics, OpenCap: positive).
+HIP_IN_PELVIS_M = {"gait2392": ((-0.0707, -0.0661), 1.80), "rajagopal": ((-0.0563, -0.0785), 1.70)}
+FLOOR_M = -0.0075  # subject01's force plates' surface (centre-of-pressure height in the GRF file)
 SWING_CLEARANCE_M = 0.008
-# Penetration of the lowest contact site of a foot in single stance, measured in
-# the simulation (passive, subject01's period): the pair's weight on the paper's
-# 2e4 N/m points.
+# Penetration of the lowest contact site of a foot in single stance, measured in the
+# simulation (passive, subject01's period, the default wearer): the pair's weight on the
+# paper's 2e4 N/m points. Other pairs scale it by their mass.
 STANCE_SINKAGE_M = 0.0057
+SINKAGE_PAIR_MASS_KG = constants.DEFAULT_BODY_MASS_KG + model_lib.ExoDesign().mass_kg
 MAX_FOOT_LENGTH_M = 0.30  # heel to toe, a shoe of the subject's size
 N_PHASES = 200
 SOLE_SAMPLES = 120
+SUBJECT01_STATURE_M = 1.886  # the stature of subject01's fit (its thigh / 0.245): START's scale
 
 PARAMETERS = (
     "thigh",
@@ -49,7 +55,8 @@ PARAMETERS = (
     "toe_rocker_rise",
     "sole_pitch",
 )
-# Starting point (and prior) in metres / rad at the subject's scale, and the prior's scale.
+# Starting point (and prior) in metres / rad at subject01's scale, and the prior's scale;
+# another subject starts from these times its stature over subject01's.
 START = {
     "thigh": 0.4536,
     "ankle_height": 0.0653,
@@ -83,19 +90,29 @@ def _rot(phi, x, z):
 
 
 class StrideKinematics:
-    """Joint angles and the pelvis trajectory over one stride, on a phase grid."""
+    """Joint angles and the pelvis path over one stride, on a phase grid, and where the
+    floor is: what the fit reads of a subject."""
 
-    def __init__(self, n_phases: int = N_PHASES):
-        stride = gait.stride_data()
-        series = gait.load_reference_gait(corrected=False)  # the data as measured
+    def __init__(
+        self,
+        stride: stride_lib.Stride,
+        series: gait.GaitSeries,
+        hip_in_pelvis_m=HIP_IN_PELVIS_M["gait2392"][0],
+        floor_m: float = FLOOR_M,
+        stance_sinkage_m: float = STANCE_SINKAGE_M,
+        n_phases: int = N_PHASES,
+        scale: float = 1.0,
+    ):
+        """`series`: the stride's angles as measured; `scale`: the subject's size against
+        subject01's fit (START and its prior scale with it)."""
         self.phase = np.arange(n_phases) / n_phases
         self.angles = np.asarray(gait.angles_at_phase(series, jnp.asarray(self.phase, jnp.float32)), np.float64)
-        names, ik = gait.read_mot(constants.GAIT_DIR / gait.IK_FILE)
-        t0, t1 = stride.heel_strike_s
-        self.period_s = t1 - t0
-        columns = [names.index(c) for c in ("pelvis_tx", "pelvis_ty", "pelvis_tilt")]
-        pelvis = interpolate.CubicSpline(ik[:, 0], ik[:, columns], axis=0)(t0 + self.period_s * self.phase)
-        self.pelvis_x, self.pelvis_z, self.pelvis_tilt = pelvis[:, 0], pelvis[:, 1], np.deg2rad(pelvis[:, 2])
+        self.period_s = stride.period_s
+        # The stride's pelvis path (tx less its progression, ty, tilt), periodic, on this grid.
+        pelvis = np.stack([np.interp(self.phase, stride.phase, p, period=1.0) for p in stride.pelvis.T], 1)
+        self.pelvis_x, self.pelvis_z, self.pelvis_tilt = pelvis[:, 0], pelvis[:, 1], pelvis[:, 2]
+        self.hip_in_pelvis_m, self.floor_m, self.stance_sinkage_m = hip_in_pelvis_m, floor_m, stance_sinkage_m
+        self.scale = scale
         ev = stride.events
         self.stance = np.stack(
             [
@@ -105,10 +122,23 @@ class StrideKinematics:
             1,
         )
 
+    @classmethod
+    def subject01(cls, n_phases: int = N_PHASES) -> "StrideKinematics":
+        """subject01's walk: its stride read as the fit of model.FOOT_CALIBRATION read it,
+        the pelvis straight from the IK samples (a treadmill trial: no progression)."""
+        stride = gait.stride_data()
+        kin = cls(stride, gait.load_reference_gait(corrected=False), n_phases=n_phases)  # the data as measured
+        names, ik = gait.read_mot(constants.GAIT_DIR / gait.IK_FILE)
+        t0, t1 = stride.heel_strike_s
+        columns = [names.index(c) for c in ("pelvis_tx", "pelvis_ty", "pelvis_tilt")]
+        pelvis = interpolate.CubicSpline(ik[:, 0], ik[:, columns], axis=0)(t0 + (t1 - t0) * kin.phase)
+        kin.pelvis_x, kin.pelvis_z, kin.pelvis_tilt = pelvis[:, 0], pelvis[:, 1], np.deg2rad(pelvis[:, 2])
+        return kin
+
     def sole_world(self, p: dict):
         """World (x, z) of SOLE_SAMPLES points along each foot's sole: two (n_phases, S) pairs."""
         j = {n: i for i, n in enumerate(gait.JOINT_NAMES)}
-        ox, oz = _rot(-self.pelvis_tilt, *HIP_IN_PELVIS_M)  # OpenSim tilt + = nose up
+        ox, oz = _rot(-self.pelvis_tilt, *self.hip_in_pelvis_m)  # OpenSim tilt + = nose up
         hip_x, hip_z = self.pelvis_x + ox, self.pelvis_z + oz
         x = np.linspace(p["heel"], p["toe"], SOLE_SAMPLES)
         z = (
@@ -131,7 +161,7 @@ class StrideKinematics:
 
     def lowest(self, p: dict):
         """Height of each foot's lowest sole point above the floor, (n_phases, 2) m."""
-        return np.stack([z.min(1) for _, z in self.sole_world(p)], 1) - FLOOR_M
+        return np.stack([z.min(1) for _, z in self.sole_world(p)], 1) - self.floor_m
 
 
 def residuals(v, kin: StrideKinematics):
@@ -140,11 +170,14 @@ def residuals(v, kin: StrideKinematics):
     both = kin.stance.all(1)
     r: list[Any]  # arrays and a list
     r = [
-        np.where(kin.stance, low + STANCE_SINKAGE_M, 0.0).ravel() / FLOOR_SCALE_M,
+        np.where(kin.stance, low + kin.stance_sinkage_m, 0.0).ravel() / FLOOR_SCALE_M,
         np.where(both, low[:, 0] - low[:, 1], 0.0) / DOUBLE_SUPPORT_SCALE_M,
         np.where(~kin.stance, np.minimum(low - SWING_CLEARANCE_M, 0.0), 0.0).ravel() / CLEARANCE_SCALE_M,
-        [max(0.0, p["toe"] - p["heel"] - MAX_FOOT_LENGTH_M) / 0.001],
-        PRIOR_WEIGHT * np.array([(p[k] - START[k]) / PRIOR_SCALE[k] for k in PARAMETERS]),
+        [max(0.0, p["toe"] - p["heel"] - MAX_FOOT_LENGTH_M * kin.scale) / 0.001],
+        PRIOR_WEIGHT
+        * np.array(
+            [(p[k] - _start(k, kin.scale)) / (PRIOR_SCALE[k] * _length_scale(k, kin.scale)) for k in PARAMETERS]
+        ),
     ]
     return np.concatenate([np.ravel(x) for x in r])
 
@@ -161,10 +194,20 @@ def belt_speed_m_per_s(kin: StrideKinematics, p: dict) -> float:
     return float(np.mean(speeds))
 
 
+def _length_scale(name: str, scale: float) -> float:
+    return 1.0 if name == "sole_pitch" else scale  # an angle does not scale
+
+
+def _start(name: str, scale: float) -> float:
+    return START[name] * _length_scale(name, scale)
+
+
 def fit(kin: Optional[StrideKinematics] = None) -> dict:
-    kin = kin or StrideKinematics()
-    v0 = np.array([START[k] for k in PARAMETERS])
-    scale = np.array([PRIOR_SCALE[k] for k in PARAMETERS])
+    """The fit (module docstring) of `kin` (default subject01's walk): the parameters, the
+    stature they imply (thigh / 0.245) and the foot as fractions of it, the residuals."""
+    kin = kin or StrideKinematics.subject01()
+    v0 = np.array([_start(k, kin.scale) for k in PARAMETERS])
+    scale = np.array([PRIOR_SCALE[k] * _length_scale(k, kin.scale) for k in PARAMETERS])
     lower, upper = v0 - 10 * scale, v0 + 10 * scale
     for k in ("heel_rocker_rise", "toe_rocker_rise"):
         lower[PARAMETERS.index(k)] = 0.0
@@ -178,19 +221,10 @@ def fit(kin: Optional[StrideKinematics] = None) -> dict:
     return {
         "parameters_m": p,
         "subject_stature_m": stature,
-        "fractions_of_stature": {
-            "ankle_height": (p["ankle_height"] - model_lib.ExoDesign().sole_thickness_m) / stature,
-            "heel_behind_ankle": -p["heel"] / stature,
-            "toe_ahead_of_ankle": p["toe"] / stature,
-            "heel_rocker_start": p["heel_rocker_start"] / stature,
-            "heel_rocker_rise": p["heel_rocker_rise"] / stature,
-            "toe_rocker_start": p["toe_rocker_start"] / stature,
-            "toe_rocker_rise": p["toe_rocker_rise"] / stature,
-            "sole_pitch_rad": p["sole_pitch"],
-        },
+        "fractions_of_stature": foot_fractions(p, stature),
         "double_support_gap_max_m": float(np.abs(low[both, 0] - low[both, 1]).max()),
         "double_support_gap_rms_m": float(np.sqrt(np.mean((low[both, 0] - low[both, 1]) ** 2))),
-        "stance_floor_residual_rms_m": float(np.sqrt(np.mean((low[kin.stance] + STANCE_SINKAGE_M) ** 2))),
+        "stance_floor_residual_rms_m": float(np.sqrt(np.mean((low[kin.stance] + kin.stance_sinkage_m) ** 2))),
         "swing_clearance_min_m": float(low[~kin.stance].min()),
         "belt_speed_m_per_s": belt,
         "stride_length_m": stride,
@@ -198,6 +232,50 @@ def fit(kin: Optional[StrideKinematics] = None) -> dict:
         "period_s": kin.period_s,
         "cost": float(result.cost),
     }
+
+
+def foot_fractions(p: dict, stature_m: float) -> dict:
+    """model.FootCalibration's fields of fitted parameters `p`, as fractions of `stature_m`."""
+    return {
+        "ankle_height": (p["ankle_height"] - model_lib.ExoDesign().sole_thickness_m) / stature_m,
+        "heel_behind_ankle": -p["heel"] / stature_m,
+        "toe_ahead_of_ankle": p["toe"] / stature_m,
+        "heel_rocker_start": p["heel_rocker_start"] / stature_m,
+        "heel_rocker_rise": p["heel_rocker_rise"] / stature_m,
+        "toe_rocker_start": p["toe_rocker_start"] / stature_m,
+        "toe_rocker_rise": p["toe_rocker_rise"] / stature_m,
+        "sole_pitch_rad": p["sole_pitch"],
+    }
+
+
+def fit_subject(
+    stride: stride_lib.Stride,
+    coords: opensim.Coordinates,
+    height_m: float,
+    mass_kg: float,
+    floor_m: Optional[float] = None,
+) -> dict:
+    """The fit of an imported stride at a given stature and mass: the generic model's hip
+    offset (by the file's knee convention) scaled to the stature, the floor at the force
+    plates' surface (0 where the GRF file has no centre of pressure), the sinkage scaled to
+    the pair's mass. Adds the Wearer's leg scale (thigh and shank alike) and foot."""
+    family = "rajagopal" if coords.knee_flexion_sign > 0 else "gait2392"
+    offset, generic_stature = HIP_IN_PELVIS_M[family]
+    pair_mass = mass_kg + model_lib.ExoDesign().mass_kg
+    kin = StrideKinematics(
+        stride,
+        gait.fit_series(stride.phase, stride.angles_rad, gait.DEFAULT_HARMONICS),
+        hip_in_pelvis_m=tuple(np.asarray(offset) * height_m / generic_stature),
+        floor_m=0.0 if floor_m is None else floor_m,
+        stance_sinkage_m=STANCE_SINKAGE_M * pair_mass / SINKAGE_PAIR_MASS_KG,
+        scale=height_m / SUBJECT01_STATURE_M,
+    )
+    out = fit(kin)
+    out["skeleton_family"] = family
+    out["height_m"] = height_m
+    out["leg_scale"] = out["parameters_m"]["thigh"] / (model_lib.STATURE_FRACTIONS["thigh"] * height_m)
+    out["foot_fractions_of_height"] = foot_fractions(out["parameters_m"], height_m)
+    return out
 
 
 def main(argv=None):

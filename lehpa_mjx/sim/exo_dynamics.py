@@ -110,6 +110,18 @@ class PlanarExo:
         columns = jnp.asarray(self.hinge_sign)[None, :, None] * _perp(r) + jnp.asarray(self.slide_axis)[None]
         return columns * jnp.asarray(self.body_moved_by[bodies])[:, :, None]
 
+    def positions(self, m: mjx.Model, qpos):
+        """World (x, z) of the given sites (n_points, 2) and of each body's centre of mass
+        (nbody - 1, 2) at `qpos`: the kinematics alone."""
+        phi, _, origin, _ = self._chain(m, qpos, jnp.zeros_like(qpos))
+        rot = rot_y(phi)
+        xz = jnp.array([0, 2])
+        points = origin[self.site_body] + jnp.einsum(
+            "sij,sj->si", rot[self.site_body], m.site_pos[self.site_ids][:, xz]
+        )
+        com = origin[1:] + jnp.einsum("bij,bj->bi", rot[1:], m.body_ipos[1:][:, xz])
+        return points, com
+
     def __call__(self, m: mjx.Model, qpos, qvel) -> ExoKinematics:
         phi, omega, origin, origin_accel = self._chain(m, qpos, qvel)
         rot = rot_y(phi)  # (nbody, 2, 2)

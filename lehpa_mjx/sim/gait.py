@@ -17,36 +17,21 @@ import argparse
 import json
 import pathlib
 import sys
-from typing import NamedTuple
+from typing import Optional
 
 import flax.struct
 import jax.numpy as jnp
 import numpy as np
-from scipy import interpolate
 
 from lehpa_mjx import cli
-from lehpa_mjx.sim import constants
+from lehpa_mjx.sim import constants, opensim, stride as stride_lib
 
-JOINT_NAMES = ("trunk_pitch", "hip_r", "knee_r", "ankle_r", "hip_l", "knee_l", "ankle_l")
+JOINT_NAMES = stride_lib.JOINT_NAMES  # ("trunk_pitch", "hip_r", "knee_r", "ankle_r", "hip_l", "knee_l", "ankle_l")
 NUM_JOINTS = len(JOINT_NAMES)
 
 IK_FILE = "subject01_walk_IK.mot"
 GRF_FILE = "subject01_walk_grf.mot"
 CORRECTION_PATH = constants.GAIT_DIR / "reference_correction.json"  # lehpa_mjx.sim.reconcile
-
-# The sign mapping, the one place: model angle = sign * OpenSim coordinate
-# + tilt_coeff * mean(pelvis_tilt over the stride), degrees before conversion.
-# (model joint, OpenSim IK column, sign, tilt_coeff)
-SIGN_TABLE = (
-    ("trunk_pitch", "pelvis_tilt", -1.0, 1.0),
-    ("hip_r", "hip_flexion_r", 1.0, 1.0),
-    ("knee_r", "knee_angle_r", -1.0, 0.0),
-    ("ankle_r", "ankle_angle_r", 1.0, 0.0),
-    ("hip_l", "hip_flexion_l", 1.0, 1.0),
-    ("knee_l", "knee_angle_l", -1.0, 0.0),
-    ("ankle_l", "ankle_angle_l", 1.0, 0.0),
-)
-assert tuple(row[0] for row in SIGN_TABLE) == JOINT_NAMES
 
 # Which GRF columns are which foot. OpenSim y is vertical. `ground_force_*` is
 # the RIGHT foot and `1_ground_force_*` the LEFT: at the instant
@@ -55,11 +40,11 @@ assert tuple(row[0] for row in SIGN_TABLE) == JOINT_NAMES
 # (-28 deg), i.e. a right heel strike with the left leg trailing; at the rise
 # of 1_ground_force_vy (1.247 s) the legs are the other way round. This is
 # also the usual OpenSim external-loads setup for these files (ground_force_
-# on calcn_r, 1_ground_force_ on calcn_l). `stride_data` re-checks the hip
-# part of this at load time.
+# on calcn_r, 1_ground_force_ on calcn_l). `stride.extract` re-checks the hip
+# part of this at load time, for every subject.
 RIGHT_VERTICAL_GRF = "ground_force_vy"
 LEFT_VERTICAL_GRF = "1_ground_force_vy"
-CONTACT_THRESHOLD_N = 20.0  # foot on the ground while its vertical GRF exceeds this
+CONTACT_THRESHOLD_N = 20.0  # subject01's feet are on the ground while their vertical GRF exceeds this
 
 STRIDE_SAMPLES = 100  # phase grid of the resampled stride, k / 100, k = 0..99
 # 8 harmonics: fit RMS error against the (drift-corrected) stride <= 0.23 deg
@@ -84,45 +69,13 @@ class GaitSeries:
         return self.cos.shape[0]
 
 
-class StrideData(NamedTuple):
-    """One right stride of the data, resampled over phase, model convention (host-side numpy)."""
-
-    phase: np.ndarray  # (N,) k / N, phase 0 = right heel strike
-    angles_rad: np.ndarray  # (N, 7) after removing the end mismatch: what the series is fitted to
-    raw_angles_rad: np.ndarray  # (N, 7) before removing it
-    end_gap_rad: np.ndarray  # (7,) raw angle at phase 1 minus raw angle at phase 0
-    heel_strike_s: tuple  # (start, end) of the stride in the recording, s
-    events: dict  # gait event name -> phase in (0, 1), from the GRF
+StrideData = stride_lib.Stride  # one stride of a trial over phase (lehpa_mjx.sim.stride)
 
 
 def read_mot(path) -> tuple[tuple[str, ...], np.ndarray]:
-    """Read an OpenSim .mot/.sto file: header up to `endheader`, column names, table.
-
-    Returns (column names, (rows, columns) float64 array).
-    """
-    lines = pathlib.Path(path).read_text().splitlines()
-    try:
-        end = next(i for i, line in enumerate(lines) if line.strip().lower() == "endheader")
-    except StopIteration:
-        raise ValueError(f"{path}: no 'endheader' line") from None
-    names = tuple(lines[end + 1].split())
-    rows = [line.split() for line in lines[end + 2 :] if line.strip()]
-    table = np.array(rows, dtype=np.float64)
-    if table.ndim != 2 or table.shape[1] != len(names):
-        raise ValueError(f"{path}: {len(names)} column names but a table of shape {table.shape}")
-    return names, table
-
-
-def _column(names, table, name) -> np.ndarray:
-    return table[:, names.index(name)]
-
-
-def _crossings_s(time_s, force_n, rising: bool) -> np.ndarray:
-    """Times at which `force_n` crosses CONTACT_THRESHOLD_N, linearly interpolated between samples."""
-    above = force_n > CONTACT_THRESHOLD_N
-    k = np.flatnonzero(above[1:] & ~above[:-1]) if rising else np.flatnonzero(~above[1:] & above[:-1])
-    f0, f1 = force_n[k], force_n[k + 1]
-    return time_s[k] + (CONTACT_THRESHOLD_N - f0) / (f1 - f0) * (time_s[k + 1] - time_s[k])
+    """An OpenSim .mot/.sto file's (column names, (rows, columns) float64 table)."""
+    table = opensim.read_table(path)
+    return table.names, table.values
 
 
 def _paths(ik_path, grf_path) -> tuple[pathlib.Path, pathlib.Path]:
@@ -132,55 +85,11 @@ def _paths(ik_path, grf_path) -> tuple[pathlib.Path, pathlib.Path]:
 
 
 def stride_data(ik_path=None, grf_path=None, n_samples: int = STRIDE_SAMPLES) -> StrideData:
-    """The first full right stride of the recording, resampled to `n_samples` phases in [0, 1)."""
+    """The stride of a trial (default subject01's, its one complete right stride),
+    resampled to `n_samples` phases in [0, 1), with subject01's contact threshold."""
     ik_file, grf_file = _paths(ik_path, grf_path)
-    grf_names, grf = read_mot(grf_file)
-    grf_t = _column(grf_names, grf, "time")
-    right_fz = _column(grf_names, grf, RIGHT_VERTICAL_GRF)
-    left_fz = _column(grf_names, grf, LEFT_VERTICAL_GRF)
-    strikes = _crossings_s(grf_t, right_fz, rising=True)
-    if len(strikes) < 2:
-        raise ValueError(f"{grf_file}: fewer than two right heel strikes")
-    t0, t1 = float(strikes[0]), float(strikes[1])
-
-    ik_names, ik = read_mot(ik_file)
-    ik_t = _column(ik_names, ik, "time")
-    opensim_deg = np.stack([_column(ik_names, ik, row[1]) for row in SIGN_TABLE], axis=1)
-    # The 60 Hz IK samples do not fall on the phase grid: a cubic spline through
-    # them is exact at the samples and smooth in between.
-    spline = interpolate.CubicSpline(ik_t, opensim_deg, axis=0)
-    phase = np.arange(n_samples) / n_samples
-    at = spline(t0 + (t1 - t0) * np.append(phase, 1.0))  # (N + 1, 7), last row at phase 1
-
-    columns = [row[1] for row in SIGN_TABLE]
-    tilt_mean_deg = at[:-1, columns.index("pelvis_tilt")].mean()  # mean(pelvis_tilt over the stride)
-    sign = np.array([row[2] for row in SIGN_TABLE])
-    tilt_coeff = np.array([row[3] for row in SIGN_TABLE])
-    model = np.deg2rad(sign * at + tilt_coeff * tilt_mean_deg)
-
-    right_hip, left_hip = JOINT_NAMES.index("hip_r"), JOINT_NAMES.index("hip_l")
-    if not model[0, right_hip] > model[0, left_hip]:
-        raise ValueError("at the right heel strike the right hip should lead the left: GRF feet swapped?")
-
-    # The recorded stride does not close exactly (angle at phase 1 != at phase 0,
-    # up to 3 deg at the left ankle). Remove that gap with a drift linear in
-    # phase, gap * (phase - mean(phase grid)): it makes the corrected end value
-    # equal the start value and leaves the stride mean (hence the trunk's zero
-    # mean) unchanged; the Fourier fit then sees a continuous periodic signal.
-    raw = model[:-1]
-    gap = model[-1] - model[0]
-    corrected = raw - np.outer(phase - phase.mean(), gap)
-
-    def in_stride(times):
-        times = times[(times > t0) & (times < t1)]
-        return float((times[0] - t0) / (t1 - t0)) if len(times) else float("nan")
-
-    events = {
-        "left_toe_off": in_stride(_crossings_s(grf_t, left_fz, rising=False)),
-        "left_heel_strike": in_stride(_crossings_s(grf_t, left_fz, rising=True)),
-        "right_toe_off": in_stride(_crossings_s(grf_t, right_fz, rising=False)),
-    }
-    return StrideData(phase, corrected, raw, gap, (t0, t1), events)
+    grf = opensim.read_grf(grf_file)
+    return stride_lib.extract(opensim.read_coordinates(ik_file), grf, CONTACT_THRESHOLD_N, n_samples)
 
 
 def fourier_design(phase, n_harmonics: int) -> np.ndarray:
@@ -316,27 +225,33 @@ def modulated_angles_rates_accels(series: GaitSeries, time_s, period_s, phase0, 
     return q, dq_dphase * rate, d2q_dphase2 * rate**2 + dq_dphase * accel
 
 
-def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.Path:
-    """Draw one gait cycle, series as lines and data as dots, degrees, to `path` (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot_reference_gait(
+    path,
+    n_harmonics: int = DEFAULT_HARMONICS,
+    stride: Optional[StrideData] = None,
+    reference: Optional[GaitSeries] = None,
+    figure_title: str = "",
+) -> pathlib.Path:
+    """Draw one gait cycle, series as lines and data as dots, degrees, to `path` (PNG):
+    `stride` and its `reference` series (with its correction; default subject01's)."""
+    from matplotlib.figure import Figure
     from matplotlib import lines, patches
 
-    stride = stride_data()
+    stride = stride_data() if stride is None else stride
     series = fit_series(stride.phase, stride.angles_rad, n_harmonics)
     rms_deg = np.rad2deg(fit_rms_error_rad(series, stride))
     fine = np.linspace(0.0, 1.0, 501)
     fitted_deg = np.rad2deg(np.asarray(angles_at_phase(series, jnp.asarray(fine, jnp.float32))))
-    reference = load_reference_gait(n_harmonics)  # with the reconciled correction, where there is one
+    if reference is None:
+        reference = load_reference_gait(n_harmonics)  # with the reconciled correction, where there is one
     reference_deg = np.rad2deg(np.asarray(angles_at_phase(reference, jnp.asarray(fine, jnp.float32))))
     data_deg = np.rad2deg(stride.angles_rad)
     pct, fine_pct = 100.0 * stride.phase, 100.0 * fine
     j = JOINT_NAMES.index
     right, left = "tab:green", "tab:red"
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8), sharex=True)
+    fig = Figure(figsize=(11, 8))
+    axes = fig.subplots(2, 2, sharex=True)
     panels = (
         (axes[0, 0], "Trunk", "Trunk pitch [deg]\n(+ forward lean)", (("trunk_pitch", "k"),)),
         (axes[0, 1], "Hip", "Hip [deg]\n(+ flexion, - extension)", (("hip_r", right), ("hip_l", left))),
@@ -385,22 +300,30 @@ def plot_reference_gait(path, n_harmonics: int = DEFAULT_HARMONICS) -> pathlib.P
         ),
         patches.Patch(color="0.93", label="right swing"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=8.5, frameon=False)
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8.5, frameon=False)
     t0, t1 = stride.heel_strike_s
     fast, slow = constants.PERIOD_MIN_S, constants.PERIOD_MAX_S
     fig.suptitle(
-        f"Reference gait: OpenSim subject01 walk, one right stride {t0:.3f}-{t1:.3f} s ({t1 - t0:.3f} s)\n"
-        f"LTO / LHS / RTO: left toe-off, left heel strike, right toe-off (vertical GRF crossing "
-        f"{CONTACT_THRESHOLD_N:.0f} N). In simulation the cycle is stretched to T = {fast:.3f}-{slow:.3f} s "
-        f"({constants.speed_kmh_from_period(fast):.1f}-{constants.speed_kmh_from_period(slow):.1f} km/h "
-        f"with the default wearer's {constants.DEFAULT_STRIDE_LENGTH_M:.2f} m stride)",
+        (
+            figure_title
+            or f"Reference gait: OpenSim subject01 walk, one right stride {t0:.3f}-{t1:.3f} s ({t1 - t0:.3f} s)"
+        )
+        + "\n"
+        "LTO / LHS / RTO: left toe-off, left heel strike, right toe-off (vertical GRF crossing the contact "
+        "threshold)"
+        + (
+            ""
+            if figure_title
+            else f". In simulation the cycle is stretched to T = {fast:.3f}-{slow:.3f} s "
+            f"({constants.speed_kmh_from_period(fast):.1f}-{constants.speed_kmh_from_period(slow):.1f} km/h "
+            f"with the default wearer's {constants.DEFAULT_STRIDE_LENGTH_M:.2f} m stride)"
+        ),
         fontsize=9.5,
     )
-    fig.tight_layout(rect=(0, 0.04, 1, 0.96))
+    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=130)
-    plt.close(fig)
     return path
 
 

@@ -83,13 +83,17 @@ _HINGE_AXIS = {  # see the module docstring
 
 @dataclasses.dataclass(frozen=True)
 class Wearer:
-    """The human: stature and body mass (default GB 10000-1988 P50 male), and the thigh's
-    and shank's lengths relative to the stature fractions (1 = Drillis & Contini's)."""
+    """The human: stature and body mass (default GB 10000-1988 P50 male), the thigh's
+    and shank's lengths relative to the stature fractions (1 = Drillis & Contini's), the
+    foot's geometry and the stride as fractions of stature (default subject01's, as
+    calibrated; an imported subject has its own, lehpa_mjx.sim.subject)."""
 
     stature_m: float = constants.DEFAULT_STATURE_M
     body_mass_kg: float = constants.DEFAULT_BODY_MASS_KG
     thigh_scale: float = 1.0
     shank_scale: float = 1.0
+    foot: FootCalibration = FOOT_CALIBRATION
+    stride_length_per_stature: float = constants.STRIDE_LENGTH_PER_STATURE
 
     def __post_init__(self):
         if not 1.2 <= self.stature_m <= 2.2:
@@ -99,6 +103,10 @@ class Wearer:
         for name in ("thigh_scale", "shank_scale"):
             if not 0.8 <= getattr(self, name) <= 1.2:
                 raise ValueError(f"{name}={getattr(self, name)} outside [0.8, 1.2]")
+        if not 0.4 <= self.stride_length_per_stature <= 1.2:
+            raise ValueError(f"stride_length_per_stature={self.stride_length_per_stature} outside [0.4, 1.2]")
+        if not isinstance(self.foot, FootCalibration):
+            raise ValueError(f"foot must be a FootCalibration, got {type(self.foot).__name__}")
 
     def length(self, name: str) -> float:
         """A segment length (STATURE_FRACTIONS, the thigh and shank times their scales)
@@ -106,12 +114,12 @@ class Wearer:
         if name in STATURE_FRACTIONS:
             scale = {"thigh": self.thigh_scale, "shank": self.shank_scale}.get(name, 1.0)
             return STATURE_FRACTIONS[name] * self.stature_m * scale
-        return getattr(FOOT_CALIBRATION, name) * self.stature_m
+        return getattr(self.foot, name) * self.stature_m
 
     @property
     def stride_length_m(self) -> float:
-        """Stride of the reference gait on this wearer: subject01's, scaled by stature."""
-        return constants.STRIDE_LENGTH_PER_STATURE * self.stature_m
+        """Stride of the reference gait on this wearer: its subject's, scaled by stature."""
+        return self.stride_length_per_stature * self.stature_m
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,7 +147,7 @@ class ExoDesign:
     # Contact points along the sole, heel to toe, denser at the rocker ends; the ground law's
     # two rows (left and right edge of the sole) stand at the same x and z in this
     # planar model, so each site carries both rows' points (physics scales its
-    # force by `contact_rows`). The sole's shape is FOOT_CALIBRATION's.
+    # force by `contact_rows`). The sole's shape is the wearer's (Wearer.foot).
     contact_points_per_foot: int = 10
     contact_rows: int = 2
     hip_torque_limit_nm: float = 150.0
@@ -219,7 +227,7 @@ def human_segments(wearer: Wearer) -> dict:
 def sole_profile(wearer: Wearer, exo: "ExoDesign", x) -> np.ndarray:
     """Height of the exo sole's underside at x (foot frame before the sole pitch, m):
     flat at the plate's underside, rising parabolically at the heel and toe ends."""
-    c, h = FOOT_CALIBRATION, wearer.stature_m
+    c, h = wearer.foot, wearer.stature_m
     heel, toe = -c.heel_behind_ankle * h, c.toe_ahead_of_ankle * h
     heel_start, toe_start = c.heel_rocker_start * h, c.toe_rocker_start * h
     rise = (
@@ -237,7 +245,7 @@ def sole_points(wearer: Wearer, exo: "ExoDesign", n: Optional[int] = None) -> np
     x = heel + (toe - heel) * 0.5 * (1 - np.cos(np.pi * np.arange(n) / (n - 1)))
     z = sole_profile(wearer, exo, x)
     # Toes-up by the sole pitch: a rotation of -pitch about +y (+ turns +z towards +x).
-    c, s = np.cos(-FOOT_CALIBRATION.sole_pitch_rad), np.sin(-FOOT_CALIBRATION.sole_pitch_rad)
+    c, s = np.cos(-wearer.foot.sole_pitch_rad), np.sin(-wearer.foot.sole_pitch_rad)
     return np.stack([c * x + s * z, -s * x + c * z], axis=1)
 
 

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lehpa_mjx import cli, progress as progress_lib
-from lehpa_mjx.sim import constants, physics
+from lehpa_mjx.sim import constants, physics, subject as subject_lib
 
 POINT_LOADED_N = 1.0  # a contact point is loaded above this
 # A foot is in stance while it carries at least this fraction of the pair's weight.
@@ -172,6 +172,7 @@ def run(
     record_every: int = 1,
     model: Optional[physics.CoupledModel] = None,
     progress: bool = False,
+    figure: bool = True,
 ):
     model = model or physics.CoupledModel()
     out_dir = pathlib.Path(out_dir)
@@ -191,7 +192,8 @@ def run(
         "source": "python -m lehpa_mjx.sim.passive: 0.9 x the passive maximum over the sweep's speeds",
     }
     (out_dir / constants.DELTA_MEASURED_JSON.name).write_text(json.dumps(delta, indent=2) + "\n")
-    plot_last_cycle(out_dir / "passive_forces.png", speeds_kmh, infos, samples_per_cycle, cycles)
+    if figure:
+        plot_last_cycle(out_dir / "passive_forces.png", speeds_kmh, infos, samples_per_cycle, cycles)
     return summary
 
 
@@ -200,9 +202,11 @@ def main(argv=None):
     parser.add_argument("--out", type=pathlib.Path, required=True)
     parser.add_argument("--cycles", type=int, default=10)
     parser.add_argument("--speeds", type=float, nargs="+", default=list(constants.EVAL_SPEEDS_KMH))
+    parser.add_argument("--subject", default="", help="a subject folder or bundled name (default subject01)")
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
-    summary = run(args.out, args.speeds, args.cycles, progress=True)
+    walker = subject_lib.load(args.subject)
+    summary = run(args.out, args.speeds, args.cycles, model=subject_lib.coupled_model(walker), progress=True)
     print(f"{'speed':>6} {'term':>5} {'slide_cm':>8} " + " ".join(f"{c:>8}" for c in constants.HEI_COMPONENTS))
     for s in summary["per_speed"]:
         print(

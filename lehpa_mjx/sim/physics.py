@@ -189,13 +189,16 @@ class HumanKinematics:
 
 
 class CoupledModel:
-    """The coupled system, built once from a wearer and an exo design; static under jit."""
+    """The coupled system, built once from a wearer, an exo design and the wearer's gait
+    (`gait_series`: the reference series, default subject01's, lehpa_mjx.sim.subject has
+    others); static under jit."""
 
     def __init__(
         self,
         wearer: model_lib.Wearer = model_lib.Wearer(),
         exo: model_lib.ExoDesign = model_lib.ExoDesign(),
         config: PhysicsConfig = PhysicsConfig(),
+        gait_series: Optional[gait.GaitSeries] = None,
     ):
         self.wearer, self.exo_design, self.config = wearer, exo, config
         self.mj_human = model_lib.human_spec(wearer, exo).compile()
@@ -210,7 +213,12 @@ class CoupledModel:
         self.weight_n = constants.GRAVITY_M_PER_S2 * (
             self.human.mass_kg + float(self.mj_exo.body_subtreemass[0])
         )  # the pair's
-        self.gait = gait.load_reference_gait(config.gait_harmonics)
+        self.gait = gait.load_reference_gait(config.gait_harmonics) if gait_series is None else gait_series
+        if self.gait.n_harmonics != config.gait_harmonics:
+            raise ValueError(
+                f"the gait series has {self.gait.n_harmonics} harmonics, PhysicsConfig.gait_harmonics "
+                f"{config.gait_harmonics}"
+            )
         self.dt = float(self.mj_exo.opt.timestep)
         self.gravity = jnp.asarray(self.mj_exo.opt.gravity[[0, 2]])
         self.root_offset = jnp.asarray(self.mj_exo.body_pos[1, [0, 2]])  # slide origin of both roots

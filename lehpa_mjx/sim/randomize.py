@@ -15,7 +15,7 @@ walk (`obs_drift_std` per sqrt(s)); the PD target is `action_latency_substeps` l
 
 import dataclasses
 import math
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import flax.struct
 import jax
@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lehpa_mjx import config_util
-from lehpa_mjx.sim import constants, gait, model as model_lib, physics
+from lehpa_mjx.sim import constants, gait, model as model_lib, physics, subject as subject_lib
 
 # Cuffs whose position along their segment is randomised: HEI site indices (HEI_SITES).
 CUFF_SITES = ("back", "thigh_r", "shank_r", "thigh_l", "shank_l")
@@ -50,6 +50,11 @@ class RandomizationConfig:
     segment_scale: tuple = (0.95, 1.05)  # thigh and shank length, each, relative to stature
     wearer_pool_size: int = 64  # bodies built on the host (about 50 ms each)
     wearer_pool_seed: int = 0
+    # Real walkers (lehpa_mjx.sim.subject names or folders): the pool's bodies and gaits come
+    # from them, each subject's own body first, then bodies drawn from the ranges above that
+    # walk a subject's gait (round robin; leg scales relative to the subject's, its feet and
+    # stride as fractions of stature). Empty: the default wearer's gait (subject01) for all.
+    subjects: tuple = ()
     # Gait: the wearer's joint angles are the reference series, changed per episode.
     amplitude_scale: tuple = (0.8, 1.2)  # per joint, every harmonic
     harmonic_scale: tuple = (0.9, 1.1)  # per joint and harmonic, on top
@@ -90,7 +95,18 @@ class RandomizationConfig:
             ):
                 raise ValueError(f"RandomizationConfig.{name} must be a (low, high) pair of numbers, got {value!r}")
             object.__setattr__(self, name, (float(value[0]), float(value[1])))
+        if isinstance(self.subjects, list):
+            object.__setattr__(self, "subjects", tuple(self.subjects))
+        if not (isinstance(self.subjects, tuple) and all(isinstance(x, str) and x for x in self.subjects)):
+            raise ValueError(
+                f"RandomizationConfig.subjects must be a list of subject names or folders, got {self.subjects!r}"
+            )
         config_util.check_fields(self, _RULES)
+        if self.subjects and self.wearer_pool_size < len(self.subjects):
+            raise ValueError(
+                f"RandomizationConfig.wearer_pool_size ({self.wearer_pool_size}) must hold every one of the "
+                f"{len(self.subjects)} subjects"
+            )
         if self.wearer_pool_size < 1:
             raise ValueError(f"RandomizationConfig.wearer_pool_size ({self.wearer_pool_size}) must be >= 1")
         for name, value in ((f, getattr(self, f)) for f in _RANGE_LIMITS):
@@ -192,11 +208,20 @@ class WearerPool:
         wearers: Sequence[model_lib.Wearer],
         exo: model_lib.ExoDesign = model_lib.ExoDesign(),
         config: physics.PhysicsConfig = physics.PhysicsConfig(),
+        gaits: Optional[Sequence[gait.GaitSeries]] = None,
+        subject_names: Optional[Sequence[str]] = None,
     ):
+        """`gaits`: each wearer's reference gait (default: the model's, subject01's, for all);
+        `subject_names`: whose body or gait each wearer is (for reports)."""
         if not wearers:
             raise ValueError("WearerPool needs at least one wearer")
         self.wearers = tuple(wearers)
+        if gaits is not None and len(gaits) != len(self.wearers):
+            raise ValueError(f"WearerPool: {len(gaits)} gaits for {len(self.wearers)} wearers")
+        self.subject_names = tuple(subject_names) if subject_names else None
         models = [physics.CoupledModel(w, exo, config) for w in self.wearers]
+        # The gaits, stacked (None: every wearer walks the model's own).
+        self._gait = None if gaits is None else jax.tree.map(lambda *x: jnp.stack(x), *gaits)
         first = models[0]
         self.nominal_model = first
         # mjx.Model leaves: stacked where any wearer differs, else shared (Playground's in_axes).
@@ -232,7 +257,10 @@ class WearerPool:
         physics_config: physics.PhysicsConfig = physics.PhysicsConfig(),
     ) -> "WearerPool":
         """`config.wearer_pool_size` wearers from the config's ranges (its own seed); the
-        first is the default wearer, so that the nominal body is always in the pool."""
+        first is the default wearer, so that the nominal body is always in the pool. With
+        `config.subjects`, from them (RandomizationConfig.subjects)."""
+        if config.subjects:
+            return cls._of_subjects(config, exo, physics_config)
         rng = np.random.default_rng(config.wearer_pool_seed)
         n = config.wearer_pool_size - 1
         u = lambda r: rng.uniform(r[0], r[1], n)
@@ -243,13 +271,37 @@ class WearerPool:
         ]
         return cls(wearers, exo, physics_config)
 
+    @classmethod
+    def _of_subjects(cls, config: RandomizationConfig, exo, physics_config) -> "WearerPool":
+        walkers = [subject_lib.load(spec) for spec in config.subjects]
+        rng = np.random.default_rng(config.wearer_pool_seed)
+        wearers, gaits, names = [], [], []
+        for k in range(config.wearer_pool_size):
+            walker = walkers[k % len(walkers)]
+            wearer = walker.wearer
+            if k >= len(walkers):  # a drawn body walking this subject's gait
+                leg = lambda scale: float(np.clip(scale * rng.uniform(*config.segment_scale), 0.8, 1.2))
+                wearer = dataclasses.replace(
+                    wearer,
+                    stature_m=float(rng.uniform(*config.stature_m)),
+                    body_mass_kg=float(rng.uniform(*config.body_mass_kg)),
+                    thigh_scale=leg(wearer.thigh_scale),
+                    shank_scale=leg(wearer.shank_scale),
+                )
+            wearers.append(wearer)
+            gaits.append(walker.reference_series(physics_config.gait_harmonics))
+            names.append(walker.name)
+        return cls(wearers, exo, physics_config, gaits, names)
+
     def take(self, index):
-        """(mjx_exo, human kinematics arrays dict, root_offset) of wearer `index`."""
+        """(mjx_exo, human kinematics arrays dict, root_offset, gait series or None) of
+        wearer `index`."""
         leaves = [self._stacked[i][index] if i in self._stacked else leaf for i, leaf in enumerate(self._leaves)]
         mjx_exo = jax.tree.unflatten(self._treedef, leaves)
         human = {f: v[index] for f, v in self._human.items()}
         human["mass_kg"] = self._human_mass[index]
-        return mjx_exo, human, self._root_offset[index]
+        series = None if self._gait is None else jax.tree.map(lambda x: x[index], self._gait)
+        return mjx_exo, human, self._root_offset[index], series
 
 
 def nominal(model: physics.CoupledModel) -> Variation:
@@ -405,7 +457,7 @@ def privileged_features(config: RandomizationConfig, pool: WearerPool, variation
 def apply(model: physics.CoupledModel, pool: WearerPool, variation: Variation) -> physics.CoupledModel:
     """The CoupledModel of one episode's draw (unbatched; vmap the caller over episodes)."""
     v = variation
-    mjx_exo, human_arrays, root_offset = pool.take(v.wearer_index)
+    mjx_exo, human_arrays, root_offset, pool_gait = pool.take(v.wearer_index)
     # Cuffs move along their segment's axis, on both sides of the strap (no preload).
     exo_sites = jnp.asarray(model.hei_site_ids[CUFF_SITE_INDEX])
     site_pos = mjx_exo.site_pos.at[exo_sites, 2].add(v.cuff_offset_m)
@@ -417,7 +469,7 @@ def apply(model: physics.CoupledModel, pool: WearerPool, variation: Variation) -
         body_inertia=mjx_exo.body_inertia * mass_scale[:, None],
     )
     human = _human_kinematics(model.human, {**human_arrays, "site_pos": human_site_pos})
-    series = model.gait
+    series = model.gait if pool_gait is None else pool_gait
     shape = v.amplitude_scale[None] * v.harmonic_scale  # (H, 7)
     series = gait.GaitSeries(mean=series.mean + v.angle_offset_rad, cos=series.cos * shape, sin=series.sin * shape)
     joint_damping = jnp.zeros(model.mj_exo.nv).at[3:].set(v.joint_friction_nms_per_rad)

@@ -27,8 +27,8 @@ import mujoco
 import numpy as np
 from scipy import optimize
 
-from lehpa_mjx import cli, validate
-from lehpa_mjx.sim import constants, gait, physics
+from lehpa_mjx import cli
+from lehpa_mjx.sim import constants, exo_dynamics, gait, physics, subject as subject_lib, validation
 
 N_PHASES = 400  # collocation grid over one stride
 ROOT_HARMONICS = 24  # of the root trajectory (the correction uses the reference's)
@@ -53,48 +53,62 @@ LEG_JOINTS = gait.JOINT_NAMES[1:]  # hips, knees, ankles; the trunk pitch is kep
 class StrideFit:
     """The collocation problem on one stride: unknowns, residuals, and what they give."""
 
-    def __init__(self, model: physics.CoupledModel, period_s: float, series: gait.GaitSeries):
+    def __init__(
+        self,
+        model: physics.CoupledModel,
+        period_s: float,
+        series: gait.GaitSeries,
+        measured: validation.FootForces,
+        n_phases: int = N_PHASES,
+    ):
+        """`series`: the angles as measured; `measured`: the subject's ground forces."""
         self.model, self.period_s, self.series = model, period_s, series
+        self.n_phases = n_phases
         self.n_harmonics = series.n_harmonics
-        self.phase = np.arange(N_PHASES) / N_PHASES
+        self.phase = np.arange(self.n_phases) / self.n_phases
         self.q_reference = np.asarray(gait.angles_at_phase(series, jnp.asarray(self.phase, jnp.float32)), np.float64)
         # [1, cos k, sin k] on the grid, the coefficient layout of a GaitSeries (and of the unknowns)
         self.design_q = gait.fourier_design(self.phase, self.n_harmonics)
         self.design_root = gait.fourier_design(self.phase, ROOT_HARMONICS)
         self.weight_n = model.weight_n
         self.mass_kg = model.weight_n / constants.GRAVITY_M_PER_S2
-        measured = validate.on_grid(validate.measured_forces(), N_PHASES)
+        measured = validation.on_grid(measured, self.n_phases)
         self.target_vertical_n = measured.vertical_bw * self.weight_n  # (N, 2 feet)
         self.target_horizontal_n = measured.horizontal_bw * self.weight_n
         self.swing = self.target_vertical_n < UNLOADED_N
         self.knees = [gait.JOINT_NAMES.index(f"knee_{side}") for side in constants.SIDES]
         self.straightest_knee_rad = self.q_reference[:, self.knees].min()
-        self.frequency = np.fft.rfftfreq(N_PHASES, d=1.0 / N_PHASES)  # harmonics of the stride
+        self.frequency = np.fft.rfftfreq(self.n_phases, d=1.0 / self.n_phases)  # harmonics of the stride
         self.n_correction = len(LEG_JOINTS) * (1 + 2 * self.n_harmonics)
         self.n_unknowns = self.n_correction + 2 * ROOT_HARMONICS + (1 + 2 * ROOT_HARMONICS) + 1
         # The exo's lag behind the wearer, measured in simulation (outer loop).
-        self.site_offset_m = np.zeros((N_PHASES, model.n_contact, 2))
-        self.com_offset_m = np.zeros((N_PHASES, 2))
-        self._human, self._exo = mujoco.MjData(model.mj_human), mujoco.MjData(model.mj_exo)
-        self._ground = jax.jit(self._ground_over_stride)
+        self.site_offset_m = np.zeros((self.n_phases, model.n_contact, 2))
+        self.com_offset_m = np.zeros((self.n_phases, 2))
+        # Private copies of the model's host index arrays: a trace under enable_x64 must not
+        # share numpy constants with the float32 physics (jax caches their conversion).
+        self._planar = exo_dynamics.PlanarExo(model.mj_exo, np.array(model.point_site_ids))
+        self._human = copy.deepcopy(model.human)
+        with jax.enable_x64():
+            self._evaluate_fn = jax.jit(self._evaluate)
+            self._residuals_fn = jax.jit(self._residuals)
+            self._jacobian_fn = jax.jit(jax.jacfwd(self._residuals))
 
     # --- pieces ---------------------------------------------------------------
     def time_derivative(self, y, order: int = 1):
         """d^order y / dt^order of a periodic signal on the grid (axis 0), spectrally."""
         factor = (2j * np.pi * self.frequency / self.period_s) ** order
-        spectrum = np.fft.rfft(y, axis=0) * factor.reshape((-1,) + (1,) * (y.ndim - 1))
-        return np.fft.irfft(spectrum, n=N_PHASES, axis=0)
+        spectrum = jnp.fft.rfft(y, axis=0) * factor.reshape((-1,) + (1,) * (y.ndim - 1))
+        return jnp.fft.irfft(spectrum, n=self.n_phases, axis=0)
 
     def low_pass(self, y):
         """y (axis 0 on the grid) without harmonics above ROOT_HARMONICS."""
         keep = (self.frequency <= ROOT_HARMONICS).reshape((-1,) + (1,) * (y.ndim - 1))
-        return np.fft.irfft(np.fft.rfft(y, axis=0) * keep, n=N_PHASES, axis=0)
+        return np.fft.irfft(np.fft.rfft(y, axis=0) * keep, n=self.n_phases, axis=0)
 
     def unpack(self, v):
         """(correction coefficients (6, 1 + 2H), angles (N, 7), root x (N,), root z (N,), speed m/s)."""
         a = v[: self.n_correction].reshape(len(LEG_JOINTS), 1 + 2 * self.n_harmonics)
-        q = self.q_reference.copy()
-        q[:, 1:] += self.design_q @ a.T
+        q = jnp.asarray(self.q_reference).at[:, 1:].add(self.design_q @ a.T)
         b = v[self.n_correction :]
         hr = ROOT_HARMONICS
         speed = b[-1]
@@ -109,25 +123,17 @@ class StrideFit:
         bz = np.linalg.lstsq(self.design_root, root_z, rcond=None)[0]
         return np.concatenate([bx, bz, [speed]])
 
-    def kinematics(self, q):
+    def kinematics(self, q, lag):
         """Contact sites (N, n_contact, 2) and the pair's centre of mass (N, 2), both
-        relative to the root slides at zero, exo in the wearer's pose plus its lag."""
+        relative to the root slides at zero, exo in the wearer's pose plus its `lag`
+        (site offsets (N, n_contact, 2), centre-of-mass offset (N, 2))."""
         m = self.model
-        sites = np.zeros((N_PHASES, m.n_contact, 2))
-        com = np.zeros((N_PHASES, 2))
-        for k in range(N_PHASES):
-            self._human.qpos[:] = 0.0
-            self._human.qpos[2:] = q[k]
-            self._exo.qpos[:] = 0.0
-            self._exo.qpos[2:] = q[k]
-            mujoco.mj_kinematics(m.mj_human, self._human)
-            mujoco.mj_kinematics(m.mj_exo, self._exo)
-            sites[k] = self._exo.site_xpos[m.contact_site_ids][:, [0, 2]]
-            weighted = (m.mj_human.body_mass[:, None] * self._human.xipos).sum(0) + (
-                m.mj_exo.body_mass[:, None] * self._exo.xipos
-            ).sum(0)
-            com[k] = weighted[[0, 2]] / self.mass_kg
-        return sites + self.site_offset_m, com + self.com_offset_m
+        qpos = jnp.concatenate([jnp.zeros((len(q), 2)), q], 1)
+        points, exo_com = jax.vmap(lambda x: self._planar.positions(m.mjx_exo, x))(qpos)
+        human_com = m.root_offset + jax.vmap(self._human.com_offset)(q)  # (N, 2) the roots at the slides' zero
+        exo_mass = m.mjx_exo.body_mass[1:]
+        weighted = self._human.mass_kg * human_com + jnp.einsum("b,nbk->nk", exo_mass, exo_com)
+        return points[:, m.n_hei :] + lag[0], weighted / self.mass_kg + lag[1]
 
     def _ground_over_stride(self, pos, vel, previous_z, stride_m):
         """The simulation's ground law at each grid phase, two strides round so that
@@ -136,44 +142,48 @@ class StrideFit:
         floor. Returns (normal, friction) (N, n)."""
 
         def step(anchor, k):
-            i = k % N_PHASES
+            i = k % self.n_phases
             wrap = jnp.where(i == 0, stride_m, 0.0)
             anchor = anchor - wrap
             p, v, z_before = pos[i], vel[i], previous_z[i]
-            x_before = pos[(k - 1) % N_PHASES, :, 0] - wrap
+            x_before = pos[(k - 1) % self.n_phases, :, 0] - wrap
             touchdown = (p[:, 1] < 0) & (z_before >= 0)
             s = z_before / jnp.where(touchdown, z_before - p[:, 1], 1.0)
             anchor = jnp.where(touchdown, x_before + s * (p[:, 0] - x_before), anchor)
             forces = self.model.ground_forces(p, v, anchor)
             return forces.anchor_x, (forces.normal, forces.friction)
 
-        _, (normal, friction) = jax.lax.scan(step, pos[-1, :, 0], jnp.arange(2 * N_PHASES))
-        return normal[N_PHASES:], friction[N_PHASES:]
+        _, (normal, friction) = jax.lax.scan(step, pos[-1, :, 0], jnp.arange(2 * self.n_phases))
+        return normal[self.n_phases :], friction[self.n_phases :]
 
     def ground(self, sites, root_x, root_z, speed):
         """Per-point normal and friction forces (N, n_contact) along the stride."""
         drift = speed * self.period_s * self.phase
         x = sites[..., 0] + root_x[:, None]
         z = sites[..., 1] + root_z[:, None]
-        velocity = np.stack([self.time_derivative(x - drift[:, None]) + speed, self.time_derivative(z)], -1)
-        # float64: the fit differentiates by finite steps of 0.1 mm against metres.
-        with jax.enable_x64():
-            f64 = lambda y: jnp.asarray(y, jnp.float64)
-            normal, friction = self._ground(
-                f64(np.stack([x, z], -1)), f64(velocity), f64(np.roll(z, 1, 0)), f64(speed * self.period_s)
-            )
-            return np.asarray(normal), np.asarray(friction)
+        velocity = jnp.stack([self.time_derivative(x - drift[:, None]) + speed, self.time_derivative(z)], -1)
+        return self._ground_over_stride(jnp.stack([x, z], -1), velocity, jnp.roll(z, 1, 0), speed * self.period_s)
 
     # --- the problem ------------------------------------------------------------
+    @property
+    def lag(self) -> tuple:
+        """The exo's lag behind the wearer (measured in simulation by the outer loop)."""
+        return (jnp.asarray(self.site_offset_m, jnp.float64), jnp.asarray(self.com_offset_m, jnp.float64))
+
     def evaluate(self, v) -> dict:
+        """The stride the unknowns `v` give (host arrays, float64)."""
+        with jax.enable_x64():
+            return jax.tree.map(np.asarray, self._evaluate_fn(jnp.asarray(v, jnp.float64), self.lag))
+
+    def _evaluate(self, v, lag) -> dict:
         a, q, root_x, root_z, speed = self.unpack(v)
-        sites, com = self.kinematics(q)
+        sites, com = self.kinematics(q, lag)
         normal, friction = self.ground(sites, root_x, root_z, speed)
         vertical, horizontal = self.model.foot_totals(normal), self.model.foot_totals(friction)
-        com_accel = self.time_derivative(com + np.stack([root_x - speed * self.period_s * self.phase, root_z], 1), 2)
-        newton = np.stack([horizontal.sum(1), vertical.sum(1) - self.weight_n], 1) - self.mass_kg * com_accel
+        com_accel = self.time_derivative(com + jnp.stack([root_x - speed * self.period_s * self.phase, root_z], 1), 2)
+        newton = jnp.stack([horizontal.sum(1), vertical.sum(1) - self.weight_n], 1) - self.mass_kg * com_accel
         z = sites[..., 1] + root_z[:, None]
-        lowest = np.stack([z[:, : self.model.n_contact // 2].min(1), z[:, self.model.n_contact // 2 :].min(1)], 1)
+        lowest = jnp.stack([z[:, : self.model.n_contact // 2].min(1), z[:, self.model.n_contact // 2 :].min(1)], 1)
         return dict(
             coefficients=a,
             q=q,
@@ -186,24 +196,34 @@ class StrideFit:
             lowest_m=lowest,
         )
 
-    def residuals(self, v):
-        e = self.evaluate(v)
+    def residuals(self, v) -> np.ndarray:
+        """The fit's residuals at `v` (host float64)."""
+        with jax.enable_x64():
+            return np.asarray(self._residuals_fn(jnp.asarray(v, jnp.float64), self.lag))
+
+    def jacobian(self, v) -> np.ndarray:
+        """d residuals / d v at `v`, exact (forward-mode autodiff), (n_residuals, n_unknowns)."""
+        with jax.enable_x64():
+            return np.asarray(self._jacobian_fn(jnp.asarray(v, jnp.float64), self.lag))
+
+    def _residuals(self, v, lag):
+        e = self._evaluate(v, lag)
         h = self.n_harmonics
         stiffer = 1 + HARMONIC_PRIOR_SLOPE * np.concatenate([[0.0], np.arange(1, h + 1), np.arange(1, h + 1)])
         w = self.weight_n
-        return np.concatenate(
+        return jnp.concatenate(
             [
                 (
-                    np.where(self.swing, np.minimum(e["lowest_m"] - SWING_CLEARANCE_M, 0.0), 0.0) / CLEARANCE_SCALE_M
+                    jnp.where(self.swing, jnp.minimum(e["lowest_m"] - SWING_CLEARANCE_M, 0.0), 0.0) / CLEARANCE_SCALE_M
                 ).ravel(),
-                (np.minimum(e["q"][:, self.knees] - self.straightest_knee_rad, 0.0) / KNEE_LIMIT_SCALE_RAD).ravel(),
+                (jnp.minimum(e["q"][:, self.knees] - self.straightest_knee_rad, 0.0) / KNEE_LIMIT_SCALE_RAD).ravel(),
                 (e["newton_n"] / (NEWTON_SCALE_BW * w)).ravel(),
                 ((e["vertical_n"] - self.target_vertical_n) / (VERTICAL_SCALE_BW * w)).ravel(),
                 ((e["horizontal_n"] - self.target_horizontal_n) / (HORIZONTAL_SCALE_BW * w)).ravel(),
                 (
                     (
-                        np.sqrt(np.maximum(e["vertical_n"], 0.0) + ROOT_FORCE_FLOOR_N)
-                        - np.sqrt(self.target_vertical_n + ROOT_FORCE_FLOOR_N)
+                        jnp.sqrt(jnp.maximum(e["vertical_n"], 0.0) + ROOT_FORCE_FLOOR_N)
+                        - jnp.sqrt(self.target_vertical_n + ROOT_FORCE_FLOOR_N)
                     )
                     / ROOT_FORCE_SCALE
                 ).ravel(),
@@ -211,7 +231,7 @@ class StrideFit:
             ]
         )
 
-    def solve(self, v0, max_evaluations: int):
+    def solve(self, v0, max_evaluations: int, tolerance: float = 1e-8):
         scale = np.concatenate(
             [
                 np.full(self.n_correction, 0.5 * PRIOR_SCALE_RAD),
@@ -219,7 +239,16 @@ class StrideFit:
                 [0.01],
             ]
         )
-        return optimize.least_squares(self.residuals, v0, x_scale=scale, max_nfev=max_evaluations, diff_step=1e-4)
+        return optimize.least_squares(
+            self.residuals,
+            v0,
+            jac=self.jacobian,
+            x_scale=scale,
+            max_nfev=max_evaluations,
+            ftol=tolerance,
+            xtol=tolerance,
+            gtol=tolerance,
+        )
 
     def coefficients(self, correction: dict):
         """The correction unknowns of a correction dict (the inverse of `correction`)."""
@@ -232,7 +261,7 @@ class StrideFit:
 
     def correction(self, v) -> dict:
         """The correction in the form gait.add_correction reads (and the file holds)."""
-        a = self.unpack(v)[0]
+        a = np.asarray(v[: self.n_correction]).reshape(len(LEG_JOINTS), 1 + 2 * self.n_harmonics)
         h = self.n_harmonics
         return {
             "joints": list(LEG_JOINTS),
@@ -270,9 +299,9 @@ def measured_lag(fit: StrideFit, q, exo_qpos, human_root):
     m = fit.model
     k = np.round(((SIMULATED_CYCLES - 1) + fit.phase) * fit.period_s / m.dt).astype(int)
     exo = mujoco.MjData(m.mj_exo)
-    sites, com = np.zeros((N_PHASES, m.n_contact, 2)), np.zeros((N_PHASES, 2))
+    sites, com = np.zeros((fit.n_phases, m.n_contact, 2)), np.zeros((fit.n_phases, 2))
     offset = np.asarray(m.root_offset)
-    for i in range(N_PHASES):
+    for i in range(fit.n_phases):
         poses = []
         for qpos in (np.concatenate([human_root[k[i]] - offset, q[i]]), exo_qpos[k[i]]):
             exo.qpos[:] = qpos
@@ -287,24 +316,36 @@ def measured_lag(fit: StrideFit, q, exo_qpos, human_root):
     return fit.low_pass(sites), fit.low_pass(com)
 
 
-def simulated_grf(model: physics.CoupledModel, info, period_s: float) -> dict:
-    """validate's GRF measures of a rollout's last cycle against subject01's."""
-    sim = validate.simulated_forces(model, info, period_s, SIMULATED_CYCLES)
-    return validate.grf_comparison(sim, validate.measured_forces())
+def simulated_grf(model: physics.CoupledModel, info, period_s: float, measured: validation.FootForces) -> dict:
+    """The GRF measures of a rollout's last cycle against the subject's."""
+    sim = validation.simulated_forces(model, info, period_s, SIMULATED_CYCLES, measured.threshold_n)
+    return validation.grf_comparison(sim, measured)
 
 
-def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: Optional[dict] = None, log=print) -> dict:
-    """Fit the correction (see the module docstring), from `start` (a correction, as
-    the file holds it) or from none; returns {"correction", "report"}, the correction
-    that of the iteration whose simulated GRF misses validate's bounds least."""
-    model = physics.CoupledModel()
-    period = validate.natural_period_s()
-    series = gait.load_reference_gait(corrected=False)
-    fit = StrideFit(model, period, series)
+def reconcile(
+    model: physics.CoupledModel,
+    period: float,
+    series: gait.GaitSeries,
+    measured: validation.FootForces,
+    iterations: int = 3,
+    evaluations_per_fit: int = 30,
+    start: Optional[dict] = None,
+    log=print,
+    stop_within_bounds: bool = False,
+    n_phases: int = N_PHASES,
+    tolerance: float = 1e-8,
+) -> dict:
+    """Fit the correction (see the module docstring) of `series` (the angles as measured)
+    on `model` at the stride's `period` to the subject's `measured` forces, from `start`
+    (a correction, as the file holds it) or from none; returns {"correction", "report"},
+    the correction that of the iteration whose simulated GRF misses the bounds least;
+    `stop_within_bounds`: stop at the first iteration that meets them all."""
+    fit = StrideFit(model, period, series, measured, n_phases)
+    grf = lambda info: _grf_summary(simulated_grf(model, info, period, measured))
     v_correction = np.zeros(fit.n_correction) if start is None else fit.coefficients(start)
     first = series if start is None else gait.add_correction(series, start)
     rollout = passive_rollout(model, first, period, SIMULATED_CYCLES)
-    history: list[dict[str, Any]] = [{"iteration": 0, "grf": _grf_summary(simulated_grf(model, rollout[2], period))}]
+    history: list[dict[str, Any]] = [{"iteration": 0, "grf": grf(rollout[2])}]
     log(f"{'IK angles as measured' if start is None else 'start'}: {history[0]['grf']}")
     # The root starts on its simulated trajectory.
     root = rollout[1][-int(round(period / model.dt)) - 1 :] - np.asarray(model.root_offset)
@@ -318,12 +359,12 @@ def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: Optiona
             ),
         ]
     )
-    q = fit.unpack(v)[1]
+    q = fit.evaluate(v)["q"]
     best: tuple[float, Optional[dict], int] = (bound_excess(history[0]["grf"]), None, 0)
     for it in range(1, iterations + 1):
         clock = time.time()
         fit.site_offset_m, fit.com_offset_m = measured_lag(fit, q, rollout[0], rollout[1])
-        solution = fit.solve(v, evaluations_per_fit)
+        solution = fit.solve(v, evaluations_per_fit, tolerance)
         v = solution.x
         e = fit.evaluate(v)
         q = e["q"]
@@ -340,7 +381,7 @@ def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: Optiona
             "speed_m_per_s": float(e["speed"]),
             "correction_rms_deg": dict(zip(LEG_JOINTS, np.sqrt(np.mean(correction**2, 0)).tolist())),
             "correction_max_deg": dict(zip(LEG_JOINTS, np.abs(correction).max(0).tolist())),
-            "grf": _grf_summary(simulated_grf(model, rollout[2], period)),
+            "grf": grf(rollout[2]),
         }
         entry["bound_excess"] = bound_excess(entry["grf"])
         history.append(entry)
@@ -350,13 +391,16 @@ def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: Optiona
             f"iteration {it}: {entry['grf']} (correction RMS up to "
             f"{max(entry['correction_rms_deg'].values()):.1f} deg, {entry['wall_clock_s']:.0f} s)"
         )
+        if stop_within_bounds and entry["bound_excess"] == 0:
+            break
     if best[1] is None:
         raise RuntimeError("every iteration missed the GRF bounds by more than the start did; nothing written")
     report = {
         "iterations": history,
         "kept_iteration": best[2],
+        "bound_excess": best[0],
         "settings": {
-            "n_phases": N_PHASES,
+            "n_phases": fit.n_phases,
             "root_harmonics": ROOT_HARMONICS,
             "prior_scale_deg": float(np.rad2deg(PRIOR_SCALE_RAD)),
             "prior_weight": PRIOR_WEIGHT,
@@ -369,26 +413,15 @@ def reconcile(iterations: int = 3, evaluations_per_fit: int = 30, start: Optiona
 
 
 def bound_excess(grf: dict) -> float:
-    """How far a _grf_summary misses validate's GRF bounds: the sum of each miss over
-    its bound (0 when all hold)."""
-    b = {
-        k: validate.BOUNDS[k]
-        for k in (
-            "vertical_r",
-            "vertical_peak_error",
-            "pair_max_bw",
-            "stance_fraction_error",
-            "double_support_fraction",
-            "horizontal_r",
-            "horizontal_peak_error",
-        )
-    }
+    """How far a _grf_summary misses the GRF bounds (validation.BOUNDS): the sum of each
+    miss over its bound (0 when all hold)."""
+    b = validation.ALL_BOUNDS
     misses = (
         [max(0.0, 1 - r / b["vertical_r"]) for r in grf["vertical_r"]]
         + [max(0.0, abs(e) / b["vertical_peak_error"] - 1) for e in grf["peak_error"]]
         + [
-            max(0.0, grf["pair_max_bw"] / b["pair_max_bw"] - 1),
-            max(0.0, 1 - grf["double_support"] / b["double_support_fraction"]),
+            max(0.0, grf["pair_max_error_bw"] / b["pair_max_error_bw"] - 1),
+            max(0.0, grf["double_support_error"] / b["double_support_error"] - 1),
         ]
         + [max(0.0, e / b["stance_fraction_error"] - 1) for e in grf["stance_fraction_error"]]
         + [max(0.0, 1 - r / b["horizontal_r"]) for r in grf["horizontal_r"]]
@@ -414,7 +447,9 @@ def _grf_summary(grf: dict) -> dict:
             round(abs(feet[f]["stance_fraction_sim"] - feet[f]["stance_fraction_measured"]), 3) for f in feet
         ],
         "double_support": round(grf["double_support_sim"], 3),
+        "double_support_error": round(abs(grf["double_support_sim"] - grf["double_support_measured"]), 3),
         "pair_max_bw": round(grf["pair_max_bw_sim"], 3),
+        "pair_max_error_bw": round(abs(grf["pair_max_bw_sim"] - grf["pair_max_bw_measured"]), 3),
     }
 
 
@@ -424,13 +459,19 @@ def main(argv=None):
     parser.add_argument("--iterations", type=int, default=3, help="fit-then-simulate rounds (default 3)")
     parser.add_argument("--evaluations", type=int, default=30, help="residual evaluations per fit (default 30)")
     parser.add_argument("--start", type=pathlib.Path, help="a reference_correction.json to start from")
+    parser.add_argument("--subject", default="", help="a subject folder or bundled name (default subject01)")
     parser.add_argument(
-        "--install", action="store_true", help=f"also write the correction to {gait.CORRECTION_PATH} (the model's data)"
+        "--install",
+        action="store_true",
+        help=f"also write the correction to {gait.CORRECTION_PATH} (subject01's data; the default subject only)",
     )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
     if args.iterations < 1:
         parser.error("--iterations must be >= 1")
+    walker = subject_lib.load(args.subject)
+    if args.install and not walker.is_default:
+        parser.error("--install writes subject01's correction; an imported subject's is part of its folder (re-import)")
     start = None
     if args.start is not None:
         try:
@@ -438,7 +479,15 @@ def main(argv=None):
         except (OSError, ValueError) as e:
             parser.error(f"--start {args.start}: {e}")
     try:
-        result = reconcile(args.iterations, args.evaluations, start)
+        result = reconcile(
+            physics.CoupledModel(walker.wearer, gait_series=walker.raw_series()),
+            walker.period_s,
+            walker.raw_series(),
+            walker.measured_forces(),
+            args.iterations,
+            args.evaluations,
+            start,
+        )
     except RuntimeError as e:
         parser.exit(1, f"reconcile: {e}\n")
     args.out.mkdir(parents=True, exist_ok=True)
