@@ -124,9 +124,11 @@ class EnvConfig:
     # vertical ground force (right, left; N), for figures and oscillation measures
     # of forces that vary within a step (evaluation only).
     record_substep_hei: bool = False
-    # True: info["physics_substeps"] holds the physics state after every substep and
+    # True: info["physics_substeps"] holds the physics state after every substep,
     # info["substep_info"] the forces that acted in it (a PhysicsState and a
-    # physics.SubstepInfo, leading axis substeps_per_step), for rendering.
+    # physics.SubstepInfo, leading axis substeps_per_step) and info["substep_torque_nm"]
+    # (substeps_per_step, 4) the joint torques of the low-level law, for rendering and
+    # the deployment checks (lehpa_mjx.sim2sim, the contract's law).
     record_substep_physics: bool = False
     # Domain randomisation (lehpa_mjx.sim.randomize): None = the nominal wearer, gait, exo,
     # ground and exact, instant sensors; a RandomizationConfig (or its dict) = a new draw
@@ -474,6 +476,7 @@ class ExoEnv(brax_base.Env):
             info["physics_substeps"] = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), phys)
             shapes = jax.eval_shape(model.substep, phys, jnp.zeros(self.action_size))[1]
             info["substep_info"] = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), shapes)
+            info["substep_torque_nm"] = jnp.zeros((n, self.action_size), jnp.float32)
         return brax_base.State(pipeline_state=pipeline, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
@@ -514,7 +517,7 @@ class ExoEnv(brax_base.Env):
             hei_sum = hei_sum + info.hei if cfg.reward_hei == "mean" else hei_sum
             recorded = (
                 (info.hei, model.foot_totals(info.contact_normal_n)) if cfg.record_substep_hei else None,
-                (phys, info) if cfg.record_substep_physics else None,
+                (phys, info, torque) if cfg.record_substep_physics else None,
                 self._true_observation(before, info.hei) if record_obs else None,
             )
             return (phys, filtered, max_torque, hei_sum, hei_sq_sum + info.hei**2), recorded
@@ -574,7 +577,7 @@ class ExoEnv(brax_base.Env):
             info["hei_substeps"] = jnp.where(finite, substep_forces[0], 0.0)
             info["grf_substeps"] = jnp.where(finite, substep_forces[1], 0.0)
         if cfg.record_substep_physics:
-            info["physics_substeps"], info["substep_info"] = phys_substeps
+            info["physics_substeps"], info["substep_info"], info["substep_torque_nm"] = phys_substeps
         return state.replace(
             pipeline_state=EnvPipelineState(
                 physics=phys, previous_target=target, filtered_target=filtered, step=steps, **extra

@@ -1,8 +1,10 @@
 """Policy export: the trained actor and its observation normaliser, out of the training stack.
 
   python -m lehpa_mjx.export RUN_OR_CHECKPOINT_DIR --out DIR [--step N] [--seed K] [--config PATH]
+                             [--dtype float16] [--platform cuda]
+  python -m lehpa_mjx.export --regenerate DIR [DIR ...] [--dtype float16]
   python -m lehpa_mjx.export --rehash DIR [DIR ...]
-  python -m lehpa_mjx.export --bench DIR [--n 2000] [--results-dir experiments/results]
+  python -m lehpa_mjx.export DIR --latency [--n 2000] [--results-dir experiments/results]
 
 SOURCE is a run directory (its `policy/`, else its latest checkpoint; with --step
 N, `checkpoints/N/`), a `checkpoints/` directory (latest step), one
@@ -28,14 +30,22 @@ DIR receives:
                loader checks (an edited field is refused, naming it).
   policy.jax   the jit-compiled obs (b, n) -> action (b, 4) function, `jax.export`
                serialised, batch-size polymorphic, parameters baked in as constants.
+  policy.onnx, policy.h, policy_main.c, contract.json, CONTRACT.md: the deployment
+               kit (lehpa_mjx.deploy): the same policy as one ONNX graph and as
+               dependency-free C99 (--dtype float16: half-precision kernels), and the
+               interface contract; their SHA-256 in the manifest's `deploy`.
 
 Readers: `load_flat(DIR)` (numpy only, `lehpa_mjx.policy_numpy`, one copyable
 file), `load_jnp(DIR)` (policy.bin in jnp, what lehpa_mjx.eval runs) and
 `load_jax(DIR)` (policy.jax; policy.bin where this jax is older than the one that
 wrote policy.jax and cannot read it). `--rehash DIR` adds field_sha256 to an export
 of format_version 1 after checking that its policy.bin and training config give
-every other field. `--bench DIR` times single-observation inference of the numpy
-and jax readers and writes experiments/results/export_latency_<cpu>.json.
+every other field. `--regenerate DIR` rewrites every file derived from an export's
+policy.bin and policy.json with this install (policy.jax, the deployment kit, the
+manifest's hashes; policy.bin unchanged), after checking that policy.bin and the training
+config give the manifest's policy. `DIR --latency` times single-observation inference of
+the numpy reader, ONNX Runtime, the C build and policy.jax, and writes
+export_latency_<DIR name>_<cpu>.json into --results-dir.
 """
 
 import argparse
@@ -62,6 +72,7 @@ import orbax.checkpoint as ocp
 from lehpa_mjx import cli
 from lehpa_mjx.sim import constants
 from lehpa_mjx import policy_numpy
+from lehpa_mjx.deploy import bundle, c_source
 from lehpa_mjx.policy_numpy import BIN_NAME, FORMAT_VERSION, MANIFEST_NAME, PolicyFileError, load_flat, sha256_file
 from lehpa_mjx.td3 import networks as td3_networks
 from lehpa_mjx.td3 import checkpoint as checkpoint_lib
@@ -72,6 +83,7 @@ __all__ = [
     "PolicyFileError",
     "export",
     "export_params",
+    "regenerate",
     "load_flat",
     "load_jax",
     "bench_latency",
@@ -93,6 +105,28 @@ FORWARD_MIRRORED = (
     "mirror.observation_index])[:, mirror.action_index]) / 2"
 )
 DEFAULT_PLATFORMS = ("cpu",)  # the exoskeleton's embedded computer
+UNDEPLOYED_FORMAT_VERSION = 3  # the manifest of an export without the deployment files (rehash's)
+# The manifest fields that define the policy: --regenerate keeps them, and refuses where
+# policy.bin and the training config give others.
+POLICY_FIELDS = (
+    "bin_file",
+    "dtype",
+    "byte_order",
+    "num_elements",
+    "sha256",
+    "tensors",
+    "normalizer",
+    "layers",
+    "activations",
+    "observation_size",
+    "action_size",
+    "action_scale",
+    "action_unit",
+    "action_joints",
+    "observations",
+    "policy_dt_s",
+    "mirror",
+)
 
 # The item folder of the TrainState inside checkpoints/<step>/: td3.checkpoint's (every seed
 # on a leading axis), or orbax's single item of the runs before lehpa_mjx.training (one seed).
@@ -416,6 +450,10 @@ def serialize_jax(tensors, layout: PolicyLayout, platforms: Sequence[str] = DEFA
 
 
 # --- writing -------------------------------------------------------------------------------
+def _now_utc() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
 def build_manifest(
     tensors,
     layout: PolicyLayout,
@@ -426,16 +464,20 @@ def build_manifest(
     td3_config=None,
     source=None,
     platforms: Sequence[str] = DEFAULT_PLATFORMS,
+    deploy: Optional[Mapping[str, Any]] = None,
+    extra: Optional[Mapping[str, Any]] = None,
 ) -> dict:
     """policy.json: everything a reader needs besides the numbers in policy.bin; its last
-    field, field_sha256, hashes every other one (policy_numpy.check_field_hashes)."""
+    field, field_sha256, hashes every other one (policy_numpy.check_field_hashes).
+    `deploy`: the deployment files' field (bundle.write_bundle; format_version 4, else 3);
+    `extra`: fields set last (created_utc kept by --regenerate, regenerated_utc, ...)."""
     entries, offset = [], 0
     for name, value in tensors:
         entries.append({"name": name, "shape": list(value.shape), "offset": offset, "size": int(value.size)})
         offset += int(value.size)
     manifest = {
         "format": "lehpa_mjx.policy",
-        "format_version": FORMAT_VERSION,
+        "format_version": FORMAT_VERSION if deploy is not None else UNDEPLOYED_FORMAT_VERSION,
         "bin_file": BIN_NAME,
         "dtype": "float32",
         "byte_order": "little",
@@ -466,11 +508,14 @@ def build_manifest(
         "training_config": training_config,
         "td3_config": td3_config,
         "source": source,
-        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created_utc": _now_utc(),
         "versions": {"jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()},
     }
     if layout.mirror is not None:  # absent: no mirror, as in format_version 2
         manifest["mirror"] = dict(layout.mirror)
+    if deploy is not None:
+        manifest["deploy"] = dict(deploy)
+    manifest.update(extra or {})
     manifest[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(manifest)
     return manifest
 
@@ -486,11 +531,14 @@ def export_params(
     td3_config_json=None,
     source: Optional[Mapping[str, Any]] = None,
     platforms: Sequence[str] = DEFAULT_PLATFORMS,
+    weights_dtype: str = "float32",
 ) -> dict:
-    """Writes policy.bin, policy.jax and policy.json of in-memory parameters; returns the manifest.
+    """Writes policy.bin, policy.jax, the deployment kit and policy.json of in-memory
+    parameters; returns the manifest.
 
     `normalizer`: a td3 NormalizerState or a dict with count, mean, summed_sq_dev.
-    `training_config` defaults to `td3_config.to_dict()`.
+    `training_config` defaults to `td3_config.to_dict()`. `weights_dtype`: of policy.h's
+    kernels ("float32" or "float16").
     """
     if isinstance(normalizer, td3_networks.NormalizerState):
         normalizer = {"count": normalizer.count, "mean": normalizer.mean, "summed_sq_dev": normalizer.summed_sq_dev}
@@ -500,9 +548,7 @@ def export_params(
     flat = np.concatenate([v.reshape(-1) for _, v in tensors]).astype(policy_numpy.DTYPE)
     flat.tofile(out_dir / BIN_NAME)
     (out_dir / JAX_NAME).write_bytes(serialize_jax(dict(tensors), layout, platforms))
-    manifest = build_manifest(
-        tensors,
-        layout,
+    fields = dict(
         bin_sha256=sha256_file(out_dir / BIN_NAME),
         jax_sha256=sha256_file(out_dir / JAX_NAME),
         training_config=dict(training_config) if training_config is not None else td3_config.to_dict(),
@@ -510,7 +556,23 @@ def export_params(
         source=source,
         platforms=platforms,
     )
-    (out_dir / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
+    return _write_deployed(out_dir, tensors, layout, fields, {}, weights_dtype)
+
+
+def _write_deployed(out_dir: pathlib.Path, tensors, layout: PolicyLayout, fields, extra, weights_dtype: str) -> dict:
+    """The deployment kit from a draft manifest of `fields`, then policy.json naming its
+    files (written last, atomically: an interrupted export leaves no manifest naming files
+    that are not there); returns the manifest."""
+    draft = build_manifest(tensors, layout, **fields, extra=extra)
+    deploy = bundle.write_bundle(out_dir, dict(tensors), draft, weights_dtype)
+    manifest = build_manifest(
+        tensors, layout, **fields, deploy=deploy, extra={"created_utc": draft["created_utc"], **extra}
+    )
+    policy_numpy.validate_manifest(manifest, out_dir / MANIFEST_NAME)
+    path = out_dir / MANIFEST_NAME
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(tmp, path)
     return manifest
 
 
@@ -522,6 +584,7 @@ def export(
     seed: int = 0,
     config_path=None,
     platforms: Sequence[str] = DEFAULT_PLATFORMS,
+    weights_dtype: str = "float32",
 ) -> dict:
     """Exports the policy of a run, checkpoint or policy directory; returns the manifest."""
     src = resolve_source(source, step)
@@ -537,6 +600,7 @@ def export(
         env_config=env_config,
         td3_config_json=td3_json,
         platforms=platforms,
+        weights_dtype=weights_dtype,
         source={
             "path": str(pathlib.Path(source).absolute()),
             "item": str(src.item_dir.absolute()),
@@ -659,11 +723,18 @@ def load_jax(directory, fallback: bool = True) -> JaxPolicy:
     return JaxPolicy(jax.jit(exported.call), exported.in_avals[0].shape[-1], device, path, exported)
 
 
-def load_jnp(directory):
+def load_jnp(directory, kernel_dtype: str = "float32"):
     """(policy(obs) in jnp, manifest) from policy.bin (hash checked): traceable, so it can
-    run inside a jitted, vmapped rollout on any backend (policy.jax is CPU-only)."""
+    run inside a jitted, vmapped rollout on any backend (policy.jax is CPU-only).
+    `kernel_dtype` "float16": the layers' kernels rounded to half precision, as policy.h
+    of --dtype float16 stores them (the arithmetic stays float32)."""
     manifest = policy_numpy.read_manifest(directory)
     tensors = policy_numpy.load_tensors(directory, manifest)
+    if kernel_dtype not in c_source.WEIGHTS_DTYPES:
+        raise ValueError(f"kernel_dtype={kernel_dtype!r}; choose one of {c_source.WEIGHTS_DTYPES}")
+    if kernel_dtype == "float16":
+        for layer in manifest["layers"]:
+            tensors[layer["kernel"]] = tensors[layer["kernel"]].astype(np.float16).astype(np.float32)
     return _policy_fn(tensors, manifest["layers"], float(manifest["action_scale"]), manifest.get("mirror")), manifest
 
 
@@ -680,7 +751,77 @@ def _first_difference(a, b, where: str):
     return where, a, b
 
 
-# --- adding field_sha256 to an earlier export -----------------------------------------------
+# --- adding field_sha256 to an earlier export, regenerating the derived files ----------------
+def _policy_from_bin(path: pathlib.Path, bin_path: pathlib.Path, manifest: Mapping[str, Any], refusal: str):
+    """(tensors [(name, array)] in BIN_ORDER, PolicyLayout) that policy.bin and the manifest's
+    own training config give."""
+    if not isinstance(manifest.get("training_config"), dict):
+        raise PolicyFileError(
+            f"{path}: field 'training_config' is missing: the files alone do "
+            f"not give the layers and action scale; re-export the policy"
+        )
+    td3_config, env_config = learner_config(manifest["training_config"], manifest.get("td3_config"))
+    layout = policy_layout(td3_config, env_config)
+    flat = np.fromfile(bin_path, dtype=policy_numpy.DTYPE)
+    sizes = [math.prod(shape) for _, shape in layout.shapes]
+    if flat.size != sum(sizes):
+        raise PolicyFileError(
+            f"{bin_path} holds {flat.size} float32 values; the training config's actor gives {sum(sizes)}: {refusal}"
+        )
+    offsets = np.cumsum([0, *sizes])
+    tensors = [
+        (name, flat[a:b].reshape(shape)) for (name, shape), a, b in zip(layout.shapes, offsets[:-1], offsets[1:])
+    ]
+    return tensors, layout
+
+
+def _check_same(path, old: Mapping[str, Any], new: Mapping[str, Any], fields, refusal: str) -> None:
+    """PolicyFileError naming the first of `fields` where the manifest differs from what
+    policy.bin and the training config give."""
+    for field in fields:
+        if old.get(field) != new.get(field):
+            where, was, given = _first_difference(old.get(field), new.get(field), field)
+            raise PolicyFileError(
+                f"{path}: field {where!r} is {json.dumps(was)[:80]}, policy.bin and the training "
+                f"config give {json.dumps(given)[:80]}: {refusal}"
+            )
+
+
+def regenerate(directory, weights_dtype: Optional[str] = None) -> dict:
+    """Rewrites every file an export derives from policy.bin and policy.json with this
+    install: policy.jax (this jax, the manifest's platforms), the deployment kit and the
+    manifest (format_version 4, its hashes, `versions` of this install, `regenerated_utc`;
+    created_utc, source and training config kept). Only where policy.bin (its SHA-256
+    checked) and the manifest's own training config give every policy field of the
+    manifest (POLICY_FIELDS), so the actions do not change; policy.bin is not rewritten.
+    `weights_dtype` of policy.h's kernels: default the export's (float32 before format 4).
+    Rerunnable. Returns the new manifest."""
+    directory = pathlib.Path(directory)
+    path = directory / MANIFEST_NAME
+    old = policy_numpy.read_manifest(directory)
+    policy_numpy.load_tensors(directory, old)  # policy.bin's size and SHA-256
+    tensors, layout = _policy_from_bin(path, directory / old["bin_file"], old, "not regenerating")
+    platforms = tuple(old["jax_platforms"])
+    dtype = weights_dtype or (old.get("deploy") or {}).get("c_weights_dtype", "float32")
+    jax_bytes = serialize_jax(dict(tensors), layout, platforms)
+    fields = dict(
+        bin_sha256=old["sha256"],
+        jax_sha256="0" * 64,  # policy.jax's, once written
+        training_config=old["training_config"],
+        td3_config=old.get("td3_config"),
+        source=old.get("source"),
+        platforms=platforms,
+    )
+    draft = build_manifest(tensors, layout, **fields)
+    _check_same(path, old, draft, POLICY_FIELDS, "not regenerating")
+    derived = {"deploy", "regenerated_utc", policy_numpy.HASH_FIELD}
+    extra = {k: v for k, v in old.items() if k not in draft and k not in derived}  # newer optional fields
+    extra.update(created_utc=old["created_utc"], regenerated_utc=_now_utc())
+    (directory / JAX_NAME).write_bytes(jax_bytes)
+    fields["jax_sha256"] = sha256_file(directory / JAX_NAME)
+    return _write_deployed(directory, tensors, layout, fields, extra, dtype)
+
+
 def rehash(directory) -> dict:
     """Adds field_sha256 to the policy.json of an export written before format_version 2.
 
@@ -712,23 +853,7 @@ def rehash(directory) -> dict:
                 f"{file} is missing or fails its {field} in {path}: not rehashing; re-export the policy from its run"
             )
         files[field] = file
-    if not isinstance(old.get("training_config"), dict):
-        raise PolicyFileError(
-            f"{path}: field 'training_config' is missing: the files alone do "
-            f"not give the layers and action scale; re-export the policy"
-        )
-    td3_config, env_config = learner_config(old["training_config"], old.get("td3_config"))
-    layout = policy_layout(td3_config, env_config)
-    shapes = layout.shapes
-    flat = np.fromfile(files["sha256"], dtype=policy_numpy.DTYPE)
-    sizes = [math.prod(shape) for _, shape in shapes]
-    if flat.size != sum(sizes):
-        raise PolicyFileError(
-            f"{files['sha256']} holds {flat.size} float32 values; the training "
-            f"config's actor gives {sum(sizes)}: not rehashing"
-        )
-    offsets = np.cumsum([0, *sizes])
-    tensors = [(name, flat[a:b].reshape(shape)) for (name, shape), a, b in zip(shapes, offsets[:-1], offsets[1:])]
+    tensors, layout = _policy_from_bin(path, files["sha256"], old, "not rehashing")
     new = build_manifest(
         tensors,
         layout,
@@ -738,23 +863,13 @@ def rehash(directory) -> dict:
         td3_config=old.get("td3_config"),
         source=old.get("source"),
         platforms=old.get("jax_platforms", DEFAULT_PLATFORMS),
+        deploy=old.get("deploy"),
+        extra={k: old[k] for k in ("created_utc", "versions", "regenerated_utc") if k in old},
     )
-    new.update(
-        created_utc=old.get("created_utc"),
-        versions=old.get("versions"),
-        format_version=old["format_version"]
-        if old["format_version"] in policy_numpy.SUPPORTED_FORMAT_VERSIONS
-        else FORMAT_VERSION,
-    )
-    for field in sorted(set(old) | set(new)):
-        if field in ("format_version", policy_numpy.HASH_FIELD):
-            continue
-        if old.get(field) != new.get(field):
-            where, was, given = _first_difference(old.get(field), new.get(field), field)
-            raise PolicyFileError(
-                f"{path}: field {where!r} is {json.dumps(was)[:80]}, policy.bin and the training "
-                f"config give {json.dumps(given)[:80]}: not rehashing"
-            )
+    if old["format_version"] in policy_numpy.SUPPORTED_FORMAT_VERSIONS:
+        new["format_version"] = old["format_version"]
+    fields = sorted((set(old) | set(new)) - {"format_version", policy_numpy.HASH_FIELD})
+    _check_same(path, old, new, fields, "not rehashing")
     new[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(new)
     policy_numpy.validate_manifest(new, path)
     tmp = path.with_name(path.name + ".tmp")
@@ -789,69 +904,106 @@ def _timings_us(fn, inputs, warmup: int) -> dict:
         start = time.perf_counter_ns()
         fn(x)
         times[i] = (time.perf_counter_ns() - start) * 1e-3
+    return _stats_us(times)
+
+
+def _stats_us(times) -> dict:
     return {
         "median_us": float(np.median(times)),
         "p99_us": float(np.percentile(times, 99)),
         "mean_us": float(np.mean(times)),
         "min_us": float(np.min(times)),
         "max_us": float(np.max(times)),
-        "n": len(inputs),
+        "n": len(times),
     }
 
 
-def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
-    """Single-observation latency (us) of the numpy loader and of policy.jax on the CPU.
+def _agreement(actions, reference) -> float:
+    return float(np.max(np.abs(np.asarray(actions, np.float64) - reference)))
 
-    numpy: `load_flat(directory)(obs)`, obs (n_obs,). jax: the deserialised function's
-    `.call`, jitted, on a (1, n_obs) numpy obs, `.block_until_ready()` (policy.bin's jnp
-    function where this jax cannot read policy.jax: `jax_source` says which). Observations
-    are drawn around the normaliser's mean, one per call.
+
+def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
+    """Single-observation latency (us) of every reader of an export on this CPU.
+
+    numpy: `load_flat(directory)(obs)`, obs (n_obs,). ONNX Runtime: policy.onnx's session,
+    one thread, `run` on a (1, n_obs) array. C: policy.h's lehpa_policy_act built with
+    c_source.CFLAGS, timed inside C (clock_gettime around each call; "c_native" with -O3
+    -march=native beside it). jax: the deserialised policy.jax's `.call`, jitted, on a (1,
+    n_obs) numpy obs, `.block_until_ready()` (policy.bin's jnp function where this jax cannot
+    read policy.jax: `jax_source` says which). Observations are drawn around the
+    normaliser's mean, one per call; a reader that cannot run here (no onnxruntime, no C
+    compiler) is named in `skipped`.
     """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     directory = pathlib.Path(directory)
     flat = load_flat(directory)
-    jax_policy = load_jax(directory)
+    manifest = flat.manifest
+    if "cpu" not in manifest["jax_platforms"]:
+        raise ValueError(f"{directory / JAX_NAME} is not exported for the CPU ({manifest['jax_platforms']})")
     rng = np.random.default_rng(0)
     obs = (flat.obs_mean + flat.obs_std * rng.standard_normal((n, flat.observation_size))).astype(np.float32)
-    if "cpu" not in flat.manifest["jax_platforms"]:
-        raise ValueError(f"{directory / JAX_NAME} is not exported for the CPU ({flat.manifest['jax_platforms']})")
+    reference = flat(obs).astype(np.float64)
+    latency, agreement, skipped, versions = {}, {}, {}, {"numpy": np.__version__, "python": platform.python_version()}
+    latency["numpy"] = _timings_us(flat, list(obs), warmup)
+    try:
+        onnx_policy = bundle.OnnxPolicy(directory, threads=1)
+        run = onnx_policy.session.run
+        latency["onnxruntime"] = _timings_us(lambda x: run(None, {"obs": x}), [o[None] for o in obs], warmup)
+        agreement["onnxruntime"] = _agreement(onnx_policy(obs), reference)
+        versions["onnxruntime"] = sys.modules["onnxruntime"].__version__
+    except ImportError as err:
+        skipped["onnxruntime"] = str(err)
+    try:
+        versions["cc"] = c_source.compiler_version()
+        for name, flags in (("c", c_source.CFLAGS), ("c_native", (*c_source.CFLAGS[:1], "-O3", "-march=native"))):
+            bundle.verified_path(directory, manifest, c_source.HEADER_NAME)
+            ns, first = c_source.time_calls(directory, np.concatenate([obs[:warmup], obs]), flags)
+            latency[name] = _stats_us(ns[warmup:] * 1e-3)
+            latency[name]["flags"] = list(flags)
+            agreement[name] = _agreement(first[warmup:], reference[:, 0])
+    except c_source.CompilerNotFound as err:
+        skipped["c"] = str(err)
+    jax_policy = load_jax(directory)
     call = jax_policy.call
-    numpy_us = _timings_us(flat, list(obs), warmup)
     with jax.default_device(jax.devices("cpu")[0]):
-        jax_us = _timings_us(lambda x: call(x).block_until_ready(), [o[None] for o in obs], warmup)
-        ok = bool(np.allclose(np.asarray(call(obs)), flat(obs), atol=1e-6, rtol=0))
-    manifest = flat.manifest
+        latency["policy_jax"] = _timings_us(lambda x: call(x).block_until_ready(), [o[None] for o in obs], warmup)
+        agreement["policy_jax"] = _agreement(call(obs), reference)
+    versions["jax"] = jax.__version__
     params = sum(t["size"] for t in manifest["tensors"] if "/" in t["name"])
     return {
         "device": cpu_name(),
         "cpu_count": os.cpu_count(),
         "load_average_1m": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
         "platform": platform.platform(),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": _now_utc(),
         "policy_dir": str(directory.absolute()),
+        "policy_sha256": manifest["sha256"],
         "network": [manifest["observation_size"]] + [layer["out"] for layer in manifest["layers"]],
         "activations": manifest["activations"],
+        "mirror": manifest.get("mirror") is not None,
         "parameters": int(params),
-        "numpy_loader": numpy_us,
-        "jax_export": jax_us,
+        "latency_us": latency,
+        "max_abs_difference_to_numpy": agreement,
+        "skipped": skipped,
         "jax_source": jax_policy.source.name,
-        "numpy_matches_jax_1e-6": ok,
         "budget_us": constants.POLICY_DT_S * 1e6,
-        "versions": {"jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()},
+        "versions": versions,
         "method": (
-            "single observation per call, perf_counter_ns around each call, "
-            f"{warmup} warm-up calls first; jax: jax.jit(Exported.call) on a (1, 25) "
-            "numpy array, .block_until_ready(), CPU backend"
+            f"one observation per call, {n} calls after {warmup} warm-up calls, each timed alone: "
+            "perf_counter_ns around each Python call (numpy, ONNX Runtime with one thread, "
+            "jax.jit(Exported.call) with .block_until_ready()), clock_gettime(CLOCK_MONOTONIC) "
+            "around lehpa_policy_act inside C; the mirror's second pass included"
         ),
     }
 
 
 def write_latency_result(result: Mapping[str, Any], results_dir=constants.RUNS_DIR / "export_bench") -> pathlib.Path:
-    """experiments/results/export_latency_<cpu>.json."""
+    """<results_dir>/export_latency_<policy dir name>_<cpu>.json."""
     results_dir = pathlib.Path(results_dir)
     results_dir.mkdir(parents=True, exist_ok=True)
-    path = results_dir / f"export_latency_{cpu_slug(result.get('device'))}.json"
+    name = re.sub(r"[^A-Za-z0-9_]+", "_", pathlib.Path(result.get("policy_dir", "policy")).name)
+    path = results_dir / f"export_latency_{name}_{cpu_slug(result.get('device'))}.json"
     path.write_text(json.dumps(dict(result), indent=2) + "\n")
     return path
 
@@ -864,14 +1016,30 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
-        "source", nargs="?", type=pathlib.Path, help="run, checkpoints, checkpoints/<step> or policy directory"
+        "source",
+        nargs="?",
+        type=pathlib.Path,
+        help="run, checkpoints, checkpoints/<step> or policy directory (with --latency: an exported directory)",
     )
-    parser.add_argument("--out", type=pathlib.Path, help="directory for policy.bin/.json/.jax")
+    parser.add_argument("--out", type=pathlib.Path, help="directory for the exported files")
     parser.add_argument("--step", type=int, help="export checkpoints/<step> of a run directory")
     parser.add_argument("--seed", type=int, default=0, help="the seed of a checkpoint of several (default 0)")
     parser.add_argument("--config", type=pathlib.Path, help="training config.json (default: found)")
     parser.add_argument(
         "--platform", action="append", dest="platforms", help="policy.jax platform (repeatable; default cpu)"
+    )
+    parser.add_argument(
+        "--dtype",
+        choices=c_source.WEIGHTS_DTYPES,
+        help="policy.h's kernels (default float32; --regenerate: the export's)",
+    )
+    parser.add_argument(
+        "--regenerate",
+        type=pathlib.Path,
+        nargs="+",
+        metavar="DIR",
+        help="rewrite policy.jax, the deployment kit and the manifest's hashes of exports from their "
+        "policy.bin and policy.json, with this install",
     )
     parser.add_argument(
         "--rehash",
@@ -882,26 +1050,36 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "(checked against their policy.bin and training config)",
     )
     parser.add_argument(
-        "--bench", type=pathlib.Path, metavar="DIR", help="time single-observation inference of an exported DIR"
+        "--latency", action="store_true", help="time single-observation inference of the exported SOURCE"
     )
-    parser.add_argument("--n", type=int, default=2000, help="timed calls per loader (--bench)")
+    parser.add_argument("--bench", type=pathlib.Path, metavar="DIR", help="the same as DIR --latency")
+    parser.add_argument("--n", type=int, default=2000, help="timed calls per reader (--latency)")
     parser.add_argument(
         "--results-dir",
         type=pathlib.Path,
         default=constants.RUNS_DIR / "export_bench",
-        help="where --bench writes export_latency_<cpu>.json (default runs/export_bench)",
+        help="where --latency writes export_latency_<DIR>_<cpu>.json (default runs/export_bench)",
     )
     cli.add_verbose(parser)
     args = parser.parse_args(argv)
-    if args.source is None and args.bench is None and args.rehash is None:
-        parser.error("give SOURCE --out DIR to export, --rehash DIR or --bench DIR")
+    latency_dir = args.bench if args.bench is not None else (args.source if args.latency else None)
+    if args.latency and args.source is None:
+        parser.error("--latency needs the exported DIR")
+    if args.source is None and latency_dir is None and args.rehash is None and args.regenerate is None:
+        parser.error("give SOURCE --out DIR to export, --regenerate DIR, --rehash DIR or DIR --latency")
     for directory in args.rehash or ():
         manifest = rehash(directory)
         print(
             f"rehashed {directory / MANIFEST_NAME}: {len(manifest[policy_numpy.HASH_FIELD])} "
             f"fields hashed; {BIN_NAME} and {JAX_NAME} unchanged"
         )
-    if args.source is not None:
+    for directory in args.regenerate or ():
+        manifest = regenerate(directory, args.dtype)
+        print(
+            f"regenerated {directory}/ from {BIN_NAME} (sha256 {manifest['sha256'][:16]}.., unchanged): "
+            f"{JAX_NAME} (jax {jax.__version__}), {', '.join(manifest['deploy']['files'])}, {MANIFEST_NAME}"
+        )
+    if args.source is not None and not args.latency:
         if args.out is None:
             parser.error("SOURCE needs --out DIR")
         manifest = export(
@@ -911,15 +1089,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             seed=args.seed,
             config_path=args.config,
             platforms=tuple(args.platforms or DEFAULT_PLATFORMS),
+            weights_dtype=args.dtype or "float32",
         )
         src = manifest["source"]
         print(
             f"exported {src['kind']} {src['item']} -> {args.out}/ ({BIN_NAME}: "
             f"{manifest['num_elements']} float32, sha256 {manifest['sha256'][:16]}..; "
-            f"{MANIFEST_NAME}; {JAX_NAME})"
+            f"{MANIFEST_NAME}; {JAX_NAME}; {', '.join(manifest['deploy']['files'])})"
         )
-    if args.bench is not None:
-        result = bench_latency(args.bench, n=args.n)
+    if latency_dir is not None:
+        result = bench_latency(latency_dir, n=args.n)
         path = write_latency_result(result, args.results_dir)
         print(json.dumps(result, indent=2))
         print(f"wrote {path}")

@@ -6,7 +6,9 @@ copied into the exoskeleton's controller. Written by `lehpa_mjx.export`.
 policy.bin: one flat little-endian float32 array. policy.json (the manifest)
 names each tensor with its shape and offset (in float32 elements, C order),
 the layer order with activations, the action scale, the observation and action
-order, and the SHA-256 of policy.bin. The forward pass (format_version 3):
+order, and the SHA-256 of policy.bin and of every file written beside it (format 4's
+`deploy`: policy.onnx, policy.h, policy_main.c, contract.json, CONTRACT.md). The
+forward pass (format_version 3 and 4):
 
     x = clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip)   # (n, n_obs)
     for each layer: x = activation(x @ kernel + bias)           # kernel (in, out)
@@ -37,8 +39,8 @@ from typing import TypeGuard
 
 import numpy as np
 
-FORMAT_VERSION = 3  # 3: the optional mirror; 2: field_sha256 added; 1 had none
-SUPPORTED_FORMAT_VERSIONS = (2, FORMAT_VERSION)
+FORMAT_VERSION = 4  # 4: the deployment files' hashes; 3: the optional mirror; 2: field_sha256; 1 none
+SUPPORTED_FORMAT_VERSIONS = (2, 3, FORMAT_VERSION)
 UNHASHED_FORMAT_VERSIONS = (1,)  # readable after `python -m lehpa_mjx.export --rehash DIR`
 BIN_NAME = "policy.bin"
 MANIFEST_NAME = "policy.json"
@@ -215,7 +217,20 @@ _FIELDS = {  # field: (check, what a valid value is); cross-field checks in vali
 }
 
 
-_OPTIONAL_FIELDS = {"mirror": 3}  # field: the first format_version that has it
+_OPTIONAL_FIELDS = {"mirror": 3, "regenerated_utc": 4}  # field: the first format_version that may have it
+_REQUIRED_FROM = {"deploy": 4}  # field: the first format_version that must have it
+_DEPLOY_KEYS = {"files", "onnx_opset", "c_weights_dtype"}
+
+
+def _is_deploy(v) -> bool:
+    return (
+        isinstance(v, dict)
+        and set(v) == _DEPLOY_KEYS
+        and isinstance(v["files"], dict)
+        and all(_is_file_name(k) and _is_hex64(h) for k, h in v["files"].items())
+        and _is_int(v["onnx_opset"])
+        and v["c_weights_dtype"] in ("float32", "float16")
+    )
 
 
 def is_self_inverse_permutation(index, size: int) -> bool:
@@ -231,11 +246,22 @@ def is_self_inverse_permutation(index, size: int) -> bool:
 def validate_manifest(manifest: dict, path=MANIFEST_NAME) -> None:
     """PolicyFileError naming the field of the first value of the wrong type, shape or name."""
     version = manifest.get("format_version")
+    since = {**_OPTIONAL_FIELDS, **_REQUIRED_FROM}
     for name in manifest:
-        if name not in _FIELDS and not (
-            name in _OPTIONAL_FIELDS and _is_int(version) and version >= _OPTIONAL_FIELDS[name]
-        ):
+        if name not in _FIELDS and not (name in since and _is_int(version) and version >= since[name]):
             _fail(path, name, f"is unknown to format_version {version}")
+    for name, first in _REQUIRED_FROM.items():
+        if _is_int(version) and version >= first and name not in manifest:
+            _fail(path, name, f"is missing (format_version {version} has it)")
+    if "deploy" in manifest and not _is_deploy(manifest["deploy"]):
+        _fail(
+            path,
+            "deploy",
+            "must be an object of files ({name: SHA-256}), onnx_opset and c_weights_dtype, "
+            f"got {json.dumps(manifest['deploy'])[:80]}",
+        )
+    if "regenerated_utc" in manifest and not isinstance(manifest["regenerated_utc"], str):
+        _fail(path, "regenerated_utc", "must be a string")
     for name, (check, valid) in _FIELDS.items():
         if name not in manifest:
             _fail(path, name, "is missing")

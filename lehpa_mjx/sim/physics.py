@@ -346,8 +346,9 @@ class CoupledModel:
         torque = jnp.clip(torque, -self.actuator_limit, self.actuator_limit) * self.actuator_strength
         return jnp.zeros(self.mj_exo.nv).at[self.actuator_dof].add(torque)
 
-    def ground_forces(self, pos, vel, anchor_x) -> GroundForces:
-        """contact.ground_forces with this model's sole and friction (SPEC §4)."""
+    def ground_forces(self, pos, vel, anchor_x, xp=jnp) -> GroundForces:
+        """contact.ground_forces with this model's sole and friction (SPEC §4); `xp` the
+        array module (numpy in lehpa_mjx.sim2sim)."""
         return contact.ground_forces(
             pos,
             vel,
@@ -357,6 +358,7 @@ class CoupledModel:
             friction_damping_ns_per_m=self.config.friction_damping_ns_per_m,
             friction_static=self.friction_static,
             friction_dynamic=self.friction_dynamic,
+            xp=xp,
         )
 
     def foot_totals(self, point_forces):
@@ -365,9 +367,9 @@ class CoupledModel:
         per_foot = self.n_contact // 2
         return (point_forces.reshape(point_forces.shape[:-1] + (2, per_foot))).sum(-1)
 
-    def knee_stop_torque(self, qpos, qvel):
+    def knee_stop_torque(self, qpos, qvel, xp=jnp):
         """One-sided knee stops (contact.knee_stop_torque): (torque (2,), damping (2,))."""
-        return contact.knee_stop_torque(qpos[self.knee_dofs], qvel[self.knee_dofs])
+        return contact.knee_stop_torque(qpos[self.knee_dofs], qvel[self.knee_dofs], xp=xp)
 
     def interaction(self, state: PhysicsState, kin: exo_dynamics.ExoKinematics) -> "Interaction":
         """HEI, ground and knee-stop forces at the start of a substep, before the implicit
