@@ -958,10 +958,11 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
         versions["cc"] = c_source.compiler_version()
         for name, flags in (("c", c_source.CFLAGS), ("c_native", (*c_source.CFLAGS[:1], "-O3", "-march=native"))):
             bundle.verified_path(directory, manifest, c_source.HEADER_NAME)
-            ns, first = c_source.time_calls(directory, np.concatenate([obs[:warmup], obs]), flags)
-            latency[name] = _stats_us(ns[warmup:] * 1e-3)
+            warm = obs[:warmup]
+            ns, first = c_source.time_calls(directory, np.concatenate([warm, obs]), flags)
+            latency[name] = _stats_us(ns[len(warm) :] * 1e-3)
             latency[name]["flags"] = list(flags)
-            agreement[name] = _agreement(first[warmup:], reference[:, 0])
+            agreement[name] = _agreement(first[len(warm) :], reference[:, 0])
     except c_source.CompilerNotFound as err:
         skipped["c"] = str(err)
     jax_policy = load_jax(directory)

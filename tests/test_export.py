@@ -255,16 +255,28 @@ def test_checkpoint_directory_of_a_train_run(tmp_path):
 def test_cli_export_then_bench(exported, tmp_path, capsys):
     out = tmp_path / "cli"
     assert export.main([str(exported.run_dir), "--out", str(out)]) == 0
-    assert {p.name for p in out.iterdir()} == {"policy.bin", "policy.json", "policy.jax"}
+    assert {p.name for p in out.iterdir()} == {
+        "policy.bin",
+        "policy.json",
+        "policy.jax",
+        "policy.onnx",
+        "policy.h",
+        "policy_main.c",
+        "contract.json",
+        "CONTRACT.md",
+    }
     obs = _observations(exported.normalizer, 3)
     np.testing.assert_allclose(export.load_flat(out)(obs), _reference(exported, obs), atol=ATOL, rtol=0)
-    assert export.main(["--bench", str(out), "--n", "20", "--results-dir", str(tmp_path)]) == 0
-    (result_file,) = tmp_path.glob("export_latency_*.json")
+    assert export.main([str(out), "--latency", "--n", "20", "--results-dir", str(tmp_path)]) == 0
+    (result_file,) = tmp_path.glob(f"export_latency_{out.name}_*.json")
     result = json.loads(result_file.read_text())
-    assert result["device"] and result["date"]
-    assert result["numpy_matches_jax_1e-6"]
-    for loader in ("numpy_loader", "jax_export"):
-        assert 0 < result[loader]["median_us"] <= result[loader]["p99_us"]
+    assert result["device"] and result["date"] and not result["skipped"]
+    assert set(result["latency_us"]) == {"numpy", "onnxruntime", "c", "c_native", "policy_jax"}
+    for reader, timing in result["latency_us"].items():
+        assert 0 < timing["median_us"] <= timing["p99_us"], reader
+    for reader, difference in result["max_abs_difference_to_numpy"].items():
+        assert difference <= 1e-5, reader
+    assert result["jax_source"] == "policy.jax"
     assert "wrote" in capsys.readouterr().out
 
 
@@ -372,13 +384,11 @@ def test_rehash_restores_a_legacy_manifest_and_refuses_an_edited_one(exported, t
     ) in capsys.readouterr().err
 
 
-def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capfd):
-    """experiments/results/best was exported on the GPU machine with jax 0.11; its policy.jax
-    may be unreadable by an older jax (StableHLO 1.18): load_jax then runs policy.bin and
-    says so."""
+def test_committed_best_loads_here_as_the_eval_loads_it():
+    """experiments/results/best (trained on the GPU machine, its derived files regenerated on
+    the CPU): the eval's loader, the numpy reader and policy.jax give the same actions."""
     best = constants.RESULTS_DIR / "best"
     manifest = policy_numpy.read_manifest(best)
-    assert manifest["versions"]["jax"].startswith("0.11.")
     for name in ("best_cpu", "paper"):  # every committed export carries the field hashes (format 2 on)
         assert policy_numpy.read_manifest(constants.RESULTS_DIR / name)["format_version"] >= 2
     eval_fn, identity, _ = eval_cli.load_policy(str(best))
@@ -390,24 +400,37 @@ def test_committed_gpu_export_loads_here_as_the_eval_loads_it(capfd):
     assert np.std(reference) > 1e-3
     np.testing.assert_allclose(np.asarray(eval_fn(jnp.asarray(obs))), reference, atol=ATOL, rtol=0)
     np.testing.assert_allclose(np.asarray(jax_policy(obs)), reference, atol=ATOL, rtol=0)
-    if jax_policy.source.name == "policy.bin":  # this jax could not read policy.jax
-        # One line says so; MLIR's own diagnostics (written to fd 2) only with --verbose.
-        (line,) = capfd.readouterr().err.strip().splitlines()
-        assert "policy.jax (jax 0.11." in line and line.startswith("warning: ")
-        with pytest.raises(policy_numpy.PolicyFileError, match="cannot be read by jax"):
-            export.load_jax(best, fallback=False)
-    else:
-        assert jax_policy.source.name == "policy.jax" and jax_policy.exported is not None
+
+
+def test_an_unreadable_policy_jax_runs_policy_bin_and_says_so(exported, tmp_path, capfd):
+    """A policy.jax this jax cannot read (as jax 0.11's StableHLO 1.18 is to jax 0.10; here
+    bytes that are not an artefact, their hash recorded): load_jax runs policy.bin with one
+    line on stderr, or refuses with fallback=False."""
+    out = shutil.copytree(exported.out, tmp_path / "copy")
+    (out / "policy.jax").write_bytes(b"not a jax.export artefact")
+    manifest = json.loads((out / "policy.json").read_text())
+    manifest["jax_sha256"] = policy_numpy.sha256_file(out / "policy.jax")
+    manifest[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(manifest)
+    (out / "policy.json").write_text(json.dumps(manifest))
+    capfd.readouterr()
+    jax_policy = export.load_jax(out)
+    assert jax_policy.source.name == "policy.bin" and jax_policy.exported is None
+    obs = _observations(exported.normalizer, 4)
+    np.testing.assert_allclose(np.asarray(jax_policy(obs)), _reference(exported, obs), atol=ATOL, rtol=0)
+    (line,) = capfd.readouterr().err.strip().splitlines()  # MLIR's diagnostics only with --verbose
+    assert line.startswith("warning: ") and "cannot be read by jax" in line and "running" in line
+    with pytest.raises(policy_numpy.PolicyFileError, match="cannot be read by jax"):
+        export.load_jax(out, fallback=False)
 
 
 def test_committed_robust_export_mirrors_its_79_inputs_here():
-    """experiments/results/robust (GPU, format_version 3): the 3-step history and the last
+    """experiments/results/robust (GPU, format_version 4 since --regenerate): the 3-step history and the last
     action, and its mirror; numpy and jnp readers agree and mirroring the observation
     mirrors the action (the equivariance survives export, on this CPU install)."""
     robust = constants.RESULTS_DIR / "robust"
     manifest = policy_numpy.read_manifest(robust)
     names, _ = constants.observation_layout(3, True)
-    assert manifest["format_version"] == 3 and manifest["observation_size"] == len(names) == 79
+    assert manifest["format_version"] == 4 and manifest["observation_size"] == len(names) == 79
     assert [o["name"] for o in manifest["observations"]] == list(names)
     assert manifest["mirror"]["observation_index"] == list(constants.mirror_index(names))
     flat = export.load_flat(robust)

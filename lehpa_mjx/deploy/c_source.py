@@ -339,6 +339,8 @@ def footprint(directory, flags: Sequence[str] = CFLAGS) -> dict:
     flash = sum(sections[s] for s in flash_sections)
     return {
         "flash_bytes": flash,
+        "code_bytes": sum(sections[s] for s in flash_sections if s.startswith(".text")),
+        "constants_bytes": sum(sections[s] for s in flash_sections if s.startswith(".rodata")),
         "ram_bytes": sum(sections[s] for s in ram_sections) + stack,
         "stack_bytes": stack,
         "sections": sections,
