@@ -220,14 +220,7 @@ class CPhysics:
         vel = jac @ state.exo_qvel  # (n_points, 2)
         n = self.n_hei
         f_hei = hei.strap_force(self.hei_stiffness, self.hei_damping, points[:n], h_sites, vel[:n], h_vel)
-        torque_back = hei.back_torsion_torque(
-            model.back_torsion_stiffness,
-            model.back_torsion_damping,
-            state.exo_qpos[self.pitch_dof],
-            h_pitch,
-            state.exo_qvel[self.pitch_dof],
-            h_pitch_rate,
-        )
+        torque_back = model.back_torque(state.exo_qpos, state.exo_qvel, h_pitch, h_pitch_rate)
         joint_force = -np.asarray(model.joint_damping_extra, np.float64) * state.exo_qvel
         joint_force[self.pitch_dof] += torque_back
         joint_damping = np.asarray(model.joint_damping_extra, np.float64).copy()

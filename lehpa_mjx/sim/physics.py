@@ -371,6 +371,17 @@ class CoupledModel:
         """One-sided knee stops (contact.knee_stop_torque): (torque (2,), damping (2,))."""
         return contact.knee_stop_torque(qpos[self.knee_dofs], qvel[self.knee_dofs], xp=xp)
 
+    def back_torque(self, qpos, qvel, human_pitch, human_pitch_rate):
+        """The back's torsional spring-damper on the exo trunk (hei.back_torsion_torque), N m."""
+        return hei.back_torsion_torque(
+            self.back_torsion_stiffness,
+            self.back_torsion_damping,
+            qpos[self.pitch_dof],
+            human_pitch,
+            qvel[self.pitch_dof],
+            human_pitch_rate,
+        )
+
     def interaction(self, state: PhysicsState, kin: exo_dynamics.ExoKinematics) -> "Interaction":
         """HEI, ground and knee-stop forces at the start of a substep, before the implicit
         correction (see `Interaction`)."""
@@ -386,14 +397,7 @@ class CoupledModel:
             self.hei_stiffness[:, None], self.hei_damping[:, None], pos2[:n_hei], h_sites, vel2[:n_hei], h_vel
         )
         point_damping = jnp.broadcast_to(self.hei_damping[:, None], (n_hei, 2))  # (n_hei, 2) x, z
-        torque_back = hei.back_torsion_torque(
-            self.back_torsion_stiffness,
-            self.back_torsion_damping,
-            state.exo_qpos[self.pitch_dof],
-            h_pitch,
-            state.exo_qvel[self.pitch_dof],
-            h_pitch_rate,
-        )
+        torque_back = self.back_torque(state.exo_qpos, state.exo_qvel, h_pitch, h_pitch_rate)
         joint_force = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(torque_back)
         # Viscous joint friction of the exo (zero unless randomised), implicit like every damper.
         joint_force = joint_force - self.joint_damping_extra * state.exo_qvel
