@@ -44,8 +44,9 @@ every other field. `--regenerate DIR` rewrites every file derived from an export
 policy.bin and policy.json with this install (policy.jax, the deployment kit, the
 manifest's hashes; policy.bin unchanged), after checking that policy.bin and the training
 config give the manifest's policy. `DIR --latency` times single-observation inference of
-the numpy reader, ONNX Runtime, the C build and policy.jax, and writes
-export_latency_<DIR name>_<cpu>.json into --results-dir.
+the numpy reader, ONNX Runtime, the C build and policy.jax, measures the C build's flash
+and RAM for float32 and float16 kernels, and writes export_latency_<DIR name>_<cpu>.json
+into --results-dir.
 """
 
 import argparse
@@ -922,13 +923,41 @@ def _agreement(actions, reference) -> float:
     return float(np.max(np.abs(np.asarray(actions, np.float64) - reference)))
 
 
+def _c_latency(directory: pathlib.Path, manifest, obs, reference, warmup: int, latency: dict, agreement: dict) -> dict:
+    """The C builds' latencies and agreement (into `latency`, `agreement`): policy.h as
+    exported ("c"; "c_native" with -O3 -march=native) and with float16 kernels
+    ("c_float16"); returns each dtype's c_source.footprint (flash, RAM)."""
+    tensors = policy_numpy.load_tensors(directory, manifest)
+    footprint = {}
+    with tempfile.TemporaryDirectory(prefix="lehpa_latency_") as tmp:
+        for dtype in c_source.WEIGHTS_DTYPES:
+            folder = pathlib.Path(tmp) / dtype
+            folder.mkdir()
+            (folder / c_source.HEADER_NAME).write_text(c_source.header_text(tensors, manifest, dtype))
+            footprint[dtype] = c_source.footprint(folder)
+            if dtype == "float32":
+                builds = [("c", c_source.CFLAGS), ("c_native", (c_source.CFLAGS[0], "-O3", "-march=native"))]
+                exported = bundle.verified_path(directory, manifest, c_source.HEADER_NAME)
+                if exported.read_text() != (folder / c_source.HEADER_NAME).read_text():
+                    raise PolicyFileError(f"{exported} is not policy.bin's float32 header: regenerate the export")
+            else:
+                builds = [("c_float16", c_source.CFLAGS)]
+            for name, flags in builds:
+                warm = obs[:warmup]
+                ns, first = c_source.time_calls(folder, np.concatenate([warm, obs]), flags)
+                latency[name] = {**_stats_us(ns[len(warm) :] * 1e-3), "flags": list(flags)}
+                agreement[name] = _agreement(first[len(warm) :], reference[:, 0])
+    return footprint
+
+
 def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
     """Single-observation latency (us) of every reader of an export on this CPU.
 
     numpy: `load_flat(directory)(obs)`, obs (n_obs,). ONNX Runtime: policy.onnx's session,
     one thread, `run` on a (1, n_obs) array. C: policy.h's lehpa_policy_act built with
     c_source.CFLAGS, timed inside C (clock_gettime around each call; "c_native" with -O3
-    -march=native beside it). jax: the deserialised policy.jax's `.call`, jitted, on a (1,
+    -march=native, "c_float16" of half-precision kernels beside it; `c_footprint` the flash
+    and RAM of both dtypes). jax: the deserialised policy.jax's `.call`, jitted, on a (1,
     n_obs) numpy obs, `.block_until_ready()` (policy.bin's jnp function where this jax cannot
     read policy.jax: `jax_source` says which). Observations are drawn around the
     normaliser's mean, one per call; a reader that cannot run here (no onnxruntime, no C
@@ -954,15 +983,10 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
         versions["onnxruntime"] = sys.modules["onnxruntime"].__version__
     except ImportError as err:
         skipped["onnxruntime"] = str(err)
+    footprint = {}
     try:
         versions["cc"] = c_source.compiler_version()
-        for name, flags in (("c", c_source.CFLAGS), ("c_native", (*c_source.CFLAGS[:1], "-O3", "-march=native"))):
-            bundle.verified_path(directory, manifest, c_source.HEADER_NAME)
-            warm = obs[:warmup]
-            ns, first = c_source.time_calls(directory, np.concatenate([warm, obs]), flags)
-            latency[name] = _stats_us(ns[len(warm) :] * 1e-3)
-            latency[name]["flags"] = list(flags)
-            agreement[name] = _agreement(first[len(warm) :], reference[:, 0])
+        footprint = _c_latency(directory, manifest, obs, reference, warmup, latency, agreement)
     except c_source.CompilerNotFound as err:
         skipped["c"] = str(err)
     jax_policy = load_jax(directory)
@@ -986,6 +1010,7 @@ def bench_latency(directory, n: int = 2000, warmup: int = 100) -> dict:
         "parameters": int(params),
         "latency_us": latency,
         "max_abs_difference_to_numpy": agreement,
+        "c_footprint": footprint,
         "skipped": skipped,
         "jax_source": jax_policy.source.name,
         "budget_us": constants.POLICY_DT_S * 1e6,

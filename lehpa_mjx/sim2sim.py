@@ -17,8 +17,10 @@ dynamics of lehpa_mjx.sim.physics written again in numpy against C MuJoCo's data
     ramp and low-pass, joint PD, torque clip, at 2 kHz), the policy the export's C build
     (policy_main, through a pipe) or its policy.onnx (ONNX Runtime).
 Every speed of the sweep (passive mode and the policy from right heel strike, warm-up,
-measured cycles) gives lambda* next to the MJX sweep's over the same cycles.
-`DIFFERENCES` lists where the two implementations differ.
+measured cycles) gives lambda* next to the MJX sweep's over the same cycles (exit code 1
+where they differ by more than --tolerance, 0.02); `DIFFERENCES`, printed and in the
+report, lists where the two implementations differ. --dtype float16 runs a C build of
+half-precision kernels against the MJX sweep of the same rounded kernels.
 """
 
 import argparse
@@ -34,7 +36,7 @@ from typing import Callable, NamedTuple, Optional
 import mujoco
 import numpy as np
 
-from lehpa_mjx import cli, env as env_lib, policy_numpy, progress as progress_lib
+from lehpa_mjx import cli, env as env_lib, export, policy_numpy, progress as progress_lib
 from lehpa_mjx.deploy import bundle, c_source, contract as contract_lib
 from lehpa_mjx.eval import metrics, protocol
 from lehpa_mjx.sim import constants, hei, physics
@@ -476,8 +478,6 @@ def c_sweep(directory, runtime: str, speeds_kmh, cycles: int, warmup_cycles: int
 
 def mjx_sweep(directory, speeds_kmh, cycles: int, warmup_cycles: int, kernel_dtype: str = "float32") -> dict:
     """The same sweep in MJX (eval.protocol.run_sweep) of policy.bin's jnp policy."""
-    from lehpa_mjx import export  # the MJX side only
-
     policy_fn, manifest = export.load_jnp(directory, kernel_dtype)
     env_config = contract_lib.env_config_of(manifest)
     start = time.time()
@@ -515,8 +515,6 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="lehpa_sim2sim_") as tmp:
         directory = args.policy
         if dtype != manifest.get("deploy", {}).get("c_weights_dtype"):  # the kit in that dtype, beside a copy
-            from lehpa_mjx import export
-
             directory = pathlib.Path(tmp)
             for name in (policy_numpy.BIN_NAME, policy_numpy.MANIFEST_NAME):
                 shutil.copy(args.policy / name, directory / name)
@@ -531,7 +529,7 @@ def main(argv=None) -> int:
         "cycles": args.cycles,
         "warmup_cycles": args.warmup_cycles,
         "c_mujoco": c,
-        "device": _cpu_name(),
+        "device": export.cpu_name(),
         "versions": {"mujoco": mujoco.__version__, "numpy": np.__version__},
         "differences": list(DIFFERENCES),
     }
@@ -549,17 +547,12 @@ def main(argv=None) -> int:
             f"({'within' if report['agree'] else 'OUTSIDE'} {args.tolerance})"
         )
         code = 0 if report["agree"] else 1
+    print("where the two implementations differ:\n" + "".join(f"  - {d}\n" for d in DIFFERENCES), end="")
     out = args.out or constants.RUNS_DIR / "sim2sim" / f"{args.policy.absolute().name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {out}")
     return code
-
-
-def _cpu_name() -> str:
-    from lehpa_mjx import export
-
-    return export.cpu_name()
 
 
 if __name__ == "__main__":

@@ -146,7 +146,7 @@ def test_float16_kernels_halve_the_flash_and_keep_the_arithmetic(exports, tmp_pa
     manifest = policy_numpy.read_manifest(half)
     assert (
         manifest["deploy"]["c_weights_dtype"] == "float16"
-        and "unsigned short lehpa_policy_kernel_0" in (half / "policy.h").read_text()
+        and "uint16_t lehpa_policy_kernel_0" in (half / "policy.h").read_text()
     )
     tensors = policy_numpy.load_tensors(half, manifest)
     for layer in manifest["layers"]:
@@ -160,6 +160,25 @@ def test_float16_kernels_halve_the_flash_and_keep_the_arithmetic(exports, tmp_pa
     assert full["constants_bytes"] - small["constants_bytes"] >= 2 * kernels - 64  # 4 -> 2 bytes a kernel value
     assert small["flash_bytes"] < full["flash_bytes"]
     assert 0 < small["ram_bytes"] <= full["ram_bytes"] + 64
+
+
+def test_the_half_conversion_is_exact_for_every_finite_half(exports, tmp_path):
+    """policy.h's float16 -> float of all 63 488 finite bit patterns, against numpy's."""
+    _compiler_or_skip()
+    manifest, tensors = bundle.read_policy(exports.plain)
+    (tmp_path / "policy.h").write_text(c_source.header_text(tensors, manifest, "float16"))
+    (tmp_path / "halves.c").write_text(
+        '#include <stdio.h>\n#include "policy.h"\nint main(void) {\n    unsigned long i;\n'
+        '    for (i = 0; i < 65536ul; ++i) printf("%.9g\\n", (double)lehpa_policy__half((uint16_t)i));\n'
+        "    return 0;\n}\n"
+    )
+    exe = c_source.build(tmp_path, tmp_path / "halves", sources=("halves.c",))
+    got = np.array(_run_c(exe, "").stdout.split(), np.float64).astype(np.float32)
+    want = np.arange(65536, dtype=np.uint32).astype(np.uint16).view(np.float16).astype(np.float32)
+    finite = np.isfinite(want)
+    assert finite.sum() == 63488
+    np.testing.assert_array_equal(got[finite], want[finite])
+    assert np.signbit(got[0x8000]) and got[0x0001] == np.float32(2.0**-24)
 
 
 def test_regenerate_rewrites_the_derived_files_and_keeps_the_actions(exports, tmp_path):

@@ -271,11 +271,12 @@ def test_cli_export_then_bench(exported, tmp_path, capsys):
     (result_file,) = tmp_path.glob(f"export_latency_{out.name}_*.json")
     result = json.loads(result_file.read_text())
     assert result["device"] and result["date"] and not result["skipped"]
-    assert set(result["latency_us"]) == {"numpy", "onnxruntime", "c", "c_native", "policy_jax"}
+    assert set(result["latency_us"]) == {"numpy", "onnxruntime", "c", "c_native", "c_float16", "policy_jax"}
+    assert result["c_footprint"]["float16"]["flash_bytes"] < result["c_footprint"]["float32"]["flash_bytes"]
     for reader, timing in result["latency_us"].items():
         assert 0 < timing["median_us"] <= timing["p99_us"], reader
     for reader, difference in result["max_abs_difference_to_numpy"].items():
-        assert difference <= 1e-5, reader
+        assert difference <= (1e-2 if reader == "c_float16" else 1e-5), reader
     assert result["jax_source"] == "policy.jax"
     assert "wrote" in capsys.readouterr().out
 

@@ -7,7 +7,7 @@ the policy has one, and the clip of each increment to +-LEHPA_POLICY_ACTION_LIMI
 it returns LEHPA_POLICY_OK (0), or LEHPA_POLICY_NONFINITE_INPUT (1) with zero
 increments where an observation value is NaN or infinite. Everything is `static` (the
 functions `static inline`), so the header goes into one translation unit as it is;
-it needs <math.h> (tanhf, isfinite: link with -lm) and nothing else. Arithmetic is
+it needs <math.h> (tanhf, isfinite: link with -lm) and <stdint.h>, nothing else. Arithmetic is
 float32; with weights_dtype "float16" the kernels are stored as IEEE half bit patterns
 (half the flash) and widened to float on use, the normaliser and biases stay float32.
 
@@ -71,8 +71,11 @@ def _float_array(name: str, values, comment: str) -> str:
 
 
 def _half_array(name: str, values, comment: str) -> str:
-    bits = np.asarray(values, np.float32).astype(np.float16).reshape(-1).view(np.uint16)
-    return _array("unsigned short", name, [f"0x{int(b):04x}" for b in bits], comment)
+    halves = np.asarray(values, np.float32).astype(np.float16)
+    if not np.all(np.isfinite(halves)):
+        raise ValueError(f"{name}: a value beyond float16's range (65504): keep float32 kernels")
+    bits = halves.reshape(-1).view(np.uint16)
+    return _array("uint16_t", name, [f"0x{int(b):04x}" for b in bits], comment)
 
 
 def header_text(tensors, manifest, weights_dtype: str = "float32") -> str:
@@ -103,7 +106,7 @@ def header_text(tensors, manifest, weights_dtype: str = "float32") -> str:
         + " * Actions (joint-target increments, rad, this order):\n"
         + "".join(f" *   {i:3d}  {j}\n" for i, j in enumerate(manifest["action_joints"]))
         + " */\n",
-        "#ifndef LEHPA_POLICY_H\n#define LEHPA_POLICY_H\n\n#include <math.h>\n\n",
+        "#ifndef LEHPA_POLICY_H\n#define LEHPA_POLICY_H\n\n#include <math.h>\n#include <stdint.h>\n\n",
         f"#define LEHPA_POLICY_OBS_SIZE {n_obs}\n",
         f"#define LEHPA_POLICY_ACTION_SIZE {n_act}\n",
         f"#define LEHPA_POLICY_NUM_LAYERS {len(layers)}\n",
@@ -125,17 +128,30 @@ def header_text(tensors, manifest, weights_dtype: str = "float32") -> str:
             kernel(
                 f"lehpa_policy_kernel_{i}",
                 tensors[layer["kernel"]],
-                f"layer {i} ({layer['name']}): kernel ({layer['in']}, {layer['out']}), row-major, y = x kernel + bias",
+                f"layer {i} ({layer['name']}): kernel ({layer['in']}, {layer['out']}), row-major, y = x kernel + bias"
+                + (", IEEE half bit patterns" if half else ""),
             )
         )
         parts.append(_float_array(f"lehpa_policy_bias_{i}", tensors[layer["bias"]], f"layer {i}: bias"))
     if mirror is not None:
         index = lambda values: [str(int(v)) for v in values]
         parts.append(
-            _array("int", "lehpa_policy_mirror_obs", index(mirror["observation_index"]), "mirror: observation i <- i'")
+            _array(
+                "int",
+                "lehpa_policy_mirror_obs",
+                index(mirror["observation_index"]),
+                "mirror: value i of the mirrored observation is obs[this[i]] (left and right swapped)",
+            )
         )
-        parts.append(_array("int", "lehpa_policy_mirror_action", index(mirror["action_index"]), "mirror: action"))
-    weight_type = "unsigned short" if half else "float"
+        parts.append(
+            _array(
+                "int",
+                "lehpa_policy_mirror_action",
+                index(mirror["action_index"]),
+                "mirror: action i is the mirrored observation's action[this[i]]",
+            )
+        )
+    weight_type = "uint16_t" if half else "float"
     parts.append(
         _FUNCTIONS_HEAD.replace("WEIGHT_T", weight_type).replace("WEIGHT(", "lehpa_policy__half(" if half else "(")
     )
@@ -166,15 +182,13 @@ def header_text(tensors, manifest, weights_dtype: str = "float32") -> str:
 
 
 _FUNCTIONS_HEAD = r"""
-/* An IEEE half (bit pattern) as a float. */
-static inline float lehpa_policy__half(unsigned short h) {
-    union { unsigned int u; float f; } v;
-    const unsigned int sign = (unsigned int)(h & 0x8000u) << 16, exponent = (h >> 10) & 0x1fu, mantissa = h & 0x3ffu;
-    if (exponent == 0) { /* zero or subnormal: mantissa x 2^-24 */
-        const float f = (float)mantissa * 5.96046448e-8f;
-        return (h & 0x8000u) ? -f : f;
-    }
-    v.u = sign | (exponent == 31 ? 0x7f800000u : (exponent + 112u) << 23) | (mantissa << 13);
+/* An IEEE half (bit pattern, finite) as a float: the bits moved into place, the exponent
+ * rebiased by a multiplication by 2^112 (exact, zero and subnormals included). */
+static inline float lehpa_policy__half(uint16_t h) {
+    union { uint32_t u; float f; } v;
+    v.u = (uint32_t)(h & 0x7fffu) << 13;
+    v.f *= 5.19229686e+33f;
+    v.u |= (uint32_t)(h & 0x8000u) << 16;
     return v.f;
 }
 

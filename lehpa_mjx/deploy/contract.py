@@ -42,7 +42,7 @@ _JOINTS = {
         "the thigh along the trunk's z",
     ),
     "knee": ("shank relative to the thigh", "+ = flexion (the foot moves backward)", "a straight leg"),
-    "ankle": ("foot relative to the shank", "+ = dorsiflexion (toes up)", "the sole square to the shank"),
+    "ankle": ("foot relative to the shank", "+ = dorsiflexion (toes up)", "the sole about square to the shank"),
 }
 _SIDES = {"r": "right", "l": "left"}
 _SEGMENTS = {"T": "thigh", "S": "shank"}
