@@ -44,6 +44,7 @@
 #define LEHPA_POLICY_H
 
 #include <math.h>
+#include <stdint.h>
 
 #define LEHPA_POLICY_OBS_SIZE 25
 #define LEHPA_POLICY_ACTION_SIZE 4
@@ -2637,27 +2638,25 @@ static const float lehpa_policy_kernel_2[512] = {
 static const float lehpa_policy_bias_2[4] = {
     -0.018329054f, 0.02209381f, 0.05215531f, -0.017036442f
 };
-/* mirror: observation i <- i' */
+/* mirror: value i of the mirrored observation is obs[this[i]] (left and right swapped) */
 static const int lehpa_policy_mirror_obs[25] = {
     0, 1, 8, 9, 10, 11, 12, 13,
     2, 3, 4, 5, 6, 7, 14, 15,
     16, 21, 22, 23, 24, 17, 18, 19,
     20
 };
-/* mirror: action */
+/* mirror: action i is the mirrored observation's action[this[i]] */
 static const int lehpa_policy_mirror_action[4] = {
     2, 3, 0, 1
 };
 
-/* An IEEE half (bit pattern) as a float. */
-static inline float lehpa_policy__half(unsigned short h) {
-    union { unsigned int u; float f; } v;
-    const unsigned int sign = (unsigned int)(h & 0x8000u) << 16, exponent = (h >> 10) & 0x1fu, mantissa = h & 0x3ffu;
-    if (exponent == 0) { /* zero or subnormal: mantissa x 2^-24 */
-        const float f = (float)mantissa * 5.96046448e-8f;
-        return (h & 0x8000u) ? -f : f;
-    }
-    v.u = sign | (exponent == 31 ? 0x7f800000u : (exponent + 112u) << 23) | (mantissa << 13);
+/* An IEEE half (bit pattern, finite) as a float: the bits moved into place, the exponent
+ * rebiased by a multiplication by 2^112 (exact, zero and subnormals included). */
+static inline float lehpa_policy__half(uint16_t h) {
+    union { uint32_t u; float f; } v;
+    v.u = (uint32_t)(h & 0x7fffu) << 13;
+    v.f *= 5.19229686e+33f;
+    v.u |= (uint32_t)(h & 0x8000u) << 16;
     return v.f;
 }
 
