@@ -6,47 +6,12 @@
   python -m lehpa_mjx.export --rehash DIR [DIR ...]
   python -m lehpa_mjx.export DIR --latency [--n 2000] [--results-dir experiments/results]
 
-SOURCE is a run directory (its `policy/`, else its latest checkpoint; with --step
-N, `checkpoints/N/`), a `checkpoints/` directory (latest step), one
-`checkpoints/<step>/` directory, or a `policy/` directory written by
-`td3.checkpoint.export_policy`. A checkpoint of lehpa_mjx.training holds every seed:
---seed K (default 0) picks one. The training config is the nearest config.json in
-SOURCE or up to three folders above it (--config overrides); td3_config.json
-beside it, where runs before lehpa_mjx.training wrote one, gives the learner's config.
-
-DIR receives:
-  policy.bin   every actor parameter and the normaliser, one little-endian float32
-               array, in this order (BIN_ORDER): obs_mean (n,), obs_std (n,),
-               obs_clip (1,), then per layer hidden_0/kernel (n, h0), hidden_0/bias
-               (h0,), ..., out/kernel (h_last, 4), out/bias (4,); kernels (in, out),
-               C order, y = x @ kernel + bias.
-  policy.json  the manifest (`build_manifest`): format_version, tensors (name,
-               shape, offset and size in float32 elements), layers and activations,
-               action_scale (rad), action_joints, observations (name, unit: n = 25,
-               or more with an observation history), mirror (a left-right symmetric
-               actor: the forward pass also runs on the mirrored observation), SHA-256
-               of policy.bin and policy.jax, the training config, source, versions,
-               and field_sha256: the SHA-256 of every other field, which every
-               loader checks (an edited field is refused, naming it).
-  policy.jax   the jit-compiled obs (b, n) -> action (b, 4) function, `jax.export`
-               serialised, batch-size polymorphic, parameters baked in as constants.
-  policy.onnx, policy.h, policy_main.c, contract.json, CONTRACT.md: the deployment
-               kit (lehpa_mjx.deploy): the same policy as one ONNX graph and as
-               dependency-free C99 (--dtype float16: half-precision kernels), and the
-               interface contract; their SHA-256 in the manifest's `deploy`.
-
-Readers: `load_flat(DIR)` (numpy only, `lehpa_mjx.policy_numpy`, one copyable
-file), `load_jnp(DIR)` (policy.bin in jnp, what lehpa_mjx.eval runs) and
-`load_jax(DIR)` (policy.jax; policy.bin where this jax is older than the one that
-wrote policy.jax and cannot read it). `--rehash DIR` adds field_sha256 to an export
-of format_version 1 after checking that its policy.bin and training config give
-every other field. `--regenerate DIR` rewrites every file derived from an export's
-policy.bin and policy.json with this install (policy.jax, the deployment kit, the
-manifest's hashes; policy.bin unchanged), after checking that policy.bin and the training
-config give the manifest's policy. `DIR --latency` times single-observation inference of
-the numpy reader, ONNX Runtime, the C build and policy.jax, measures the C build's flash
-and RAM for float32 and float16 kernels, and writes export_latency_<DIR name>_<cpu>.json
-into --results-dir.
+DIR receives policy.bin (every parameter, flat float32 in BIN_ORDER), policy.json (the
+manifest, `build_manifest`, its field_sha256 checked by every loader), policy.jax (the
+jitted function, `jax.export`ed) and the deployment kit (lehpa_mjx.deploy): formats and
+readers in docs/exports.md, the kit in docs/deploy.md. `--rehash DIR` adds field_sha256 to
+a format_version 1 export, `--regenerate DIR` rewrites what policy.bin and policy.json
+derive with this install, `DIR --latency` times the readers.
 """
 
 import argparse

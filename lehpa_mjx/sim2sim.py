@@ -1,26 +1,15 @@
 """The closed-loop check in C MuJoCo: an exported policy walks the sweep on `mujoco.mj_step`.
 
-  python -m lehpa_mjx.sim2sim --policy DIR [--cycles 2] [--runtime c|onnx] [--out FILE]
+  python -m lehpa_mjx.sim2sim --policy DIR [--cycles 2] [--runtime c|onnx] [--dtype float16]
 
-The same MJCF as the MJX env, stepped by C MuJoCo on the CPU in float64; the hybrid
-dynamics of lehpa_mjx.sim.physics written again in numpy against C MuJoCo's data:
-  * the wearer's joints follow the reference gait (its Fourier series in numpy); its
-    root obeys m (a_root + c_rel'') = F_HEI->human + m g, with the human's sites,
-    their velocities (mj_jacSite) and its centre of mass (mj_comPos) from C MuJoCo;
-  * the exo's points, Jacobians, mass matrix and bias forces from mj_step1
-    (mj_jacSite, mj_fullM, qfrc_bias); the HEI straps (sim.hei), the ground and the
-    knee stops (sim.contact, with numpy) act through the Jacobians;
-  * the dampers are implicit (trapezoidal) as in MJX: (M + theta dt D) qacc = f - bias.
-    The forces that act are f - theta dt D qacc, applied as qfrc_applied with the motor
-    torques as ctrl, so that mj_step2 (MuJoCo's Euler integrator) takes that step;
-  * the low-level controller is the one of the export's contract.json (the target's
-    ramp and low-pass, joint PD, torque clip, at 2 kHz), the policy the export's C build
-    (policy_main, through a pipe) or its policy.onnx (ONNX Runtime).
-Every speed of the sweep (passive mode and the policy from right heel strike, warm-up,
-measured cycles) gives lambda* next to the MJX sweep's over the same cycles (exit code 1
-where they differ by more than --tolerance, 0.02); `DIFFERENCES`, printed and in the
-report, lists where the two implementations differ. --dtype float16 runs a C build of
-half-precision kernels against the MJX sweep of the same rounded kernels.
+The same MJCF as the MJX env, on the CPU in float64: the hybrid dynamics of sim.physics in
+numpy against C MuJoCo's data (the wearer's sites and centre of mass, the exo's points,
+Jacobians, mass matrix and bias forces from mj_step1; the HEI, ground and knee-stop laws
+of sim.hei and sim.contact), the implicit trapezoidal damper step solved here and applied
+as qfrc_applied so that mj_step2 integrates it; the low-level law of the export's
+contract.json, the policy its C build or policy.onnx. lambda* of the sweep is reported
+beside the MJX sweep's over the same cycles (exit code 1 beyond --tolerance);
+`DIFFERENCES` says where the two implementations differ (docs/deploy.md).
 """
 
 import argparse

@@ -1,20 +1,13 @@
 """policy.h and policy_main.c: the exported policy as dependency-free C99.
 
-policy.h holds the weights as `static const` arrays, the sizes as macros and
-`int lehpa_policy_act(const float *obs, float *action)`: the observation normaliser
-and its clip, the layers, the tanh and the action scale, the mirror average where
-the policy has one, and the clip of each increment to +-LEHPA_POLICY_ACTION_LIMIT_RAD;
-it returns LEHPA_POLICY_OK (0), or LEHPA_POLICY_NONFINITE_INPUT (1) with zero
-increments where an observation value is NaN or infinite. Everything is `static` (the
-functions `static inline`), so the header goes into one translation unit as it is;
-it needs <math.h> (tanhf, isfinite: link with -lm) and <stdint.h>, nothing else. Arithmetic is
-float32; with weights_dtype "float16" the kernels are stored as IEEE half bit patterns
-(half the flash) and widened to float on use, the normaliser and biases stay float32.
-
-policy_main.c reads observations from stdin (LEHPA_POLICY_OBS_SIZE numbers each,
-separated by any white space) and prints one line of actions per observation; an
-input that is not a number, ends inside an observation or is not finite is one
-`error: ...` line on stderr and exit code 2.
+policy.h holds the weights as `static const` arrays, the sizes as macros and `int
+lehpa_policy_act(const float *obs, float *action)`: the normaliser and its clip, the
+layers, the tanh and scale, the mirror average, the clip of each increment; it returns
+LEHPA_POLICY_OK (0), or LEHPA_POLICY_NONFINITE_INPUT (1) with zero increments on a NaN
+or infinite input. Everything is `static` (functions `static inline`), float32; it needs
+<math.h> (-lm) and <stdint.h>. weights_dtype "float16" stores the kernels as IEEE half
+bit patterns, widened on use. policy_main.c reads observations from stdin and prints one
+line of actions each; bad input is one `error: ...` line on stderr and exit code 2.
 """
 
 import os
