@@ -32,6 +32,7 @@ nav:
   - Modelling choices: modelling-choices.md
   - Reading the eval report: eval-report.md
   - Exported policies: exports.md
+  - Deploying a policy: deploy.md
   - Results:
       - Results: results.md
       - Physics fidelity: fidelity.md

@@ -334,8 +334,9 @@ class CoupledModel:
         torque = jnp.clip(torque, -self.actuator_limit, self.actuator_limit) * self.actuator_strength
         return jnp.zeros(self.mj_exo.nv).at[self.actuator_dof].add(torque)
 
-    def ground_forces(self, pos, vel, anchor_x) -> GroundForces:
-        """contact.ground_forces with this model's sole and friction (docs/design.md, Ground)."""
+    def ground_forces(self, pos, vel, anchor_x, xp=jnp) -> GroundForces:
+        """contact.ground_forces with this model's sole and friction (docs/design.md, Ground);
+        `xp` the array module (numpy in lehpa_mjx.sim2sim)."""
         return contact.ground_forces(
             pos,
             vel,
@@ -345,6 +346,7 @@ class CoupledModel:
             friction_damping_ns_per_m=self.config.friction_damping_ns_per_m,
             friction_static=self.friction_static,
             friction_dynamic=self.friction_dynamic,
+            xp=xp,
         )
 
     def foot_totals(self, point_forces):
@@ -353,9 +355,20 @@ class CoupledModel:
         per_foot = self.n_contact // 2
         return (point_forces.reshape(point_forces.shape[:-1] + (2, per_foot))).sum(-1)
 
-    def knee_stop_torque(self, qpos, qvel):
+    def knee_stop_torque(self, qpos, qvel, xp=jnp):
         """One-sided knee stops (contact.knee_stop_torque): (torque (2,), damping (2,))."""
-        return contact.knee_stop_torque(qpos[self.knee_dofs], qvel[self.knee_dofs])
+        return contact.knee_stop_torque(qpos[self.knee_dofs], qvel[self.knee_dofs], xp=xp)
+
+    def back_torque(self, qpos, qvel, human_pitch, human_pitch_rate):
+        """The back's torsional spring-damper on the exo trunk (hei.back_torsion_torque), N m."""
+        return hei.back_torsion_torque(
+            self.back_torsion_stiffness,
+            self.back_torsion_damping,
+            qpos[self.pitch_dof],
+            human_pitch,
+            qvel[self.pitch_dof],
+            human_pitch_rate,
+        )
 
     def interaction(self, state: PhysicsState, kin: exo_dynamics.ExoKinematics) -> "Interaction":
         """HEI, ground and knee-stop forces at the start of a substep, before the implicit
@@ -372,14 +385,7 @@ class CoupledModel:
             self.hei_stiffness[:, None], self.hei_damping[:, None], pos2[:n_hei], h_sites, vel2[:n_hei], h_vel
         )
         point_damping = jnp.broadcast_to(self.hei_damping[:, None], (n_hei, 2))  # (n_hei, 2) x, z
-        torque_back = hei.back_torsion_torque(
-            self.back_torsion_stiffness,
-            self.back_torsion_damping,
-            state.exo_qpos[self.pitch_dof],
-            h_pitch,
-            state.exo_qvel[self.pitch_dof],
-            h_pitch_rate,
-        )
+        torque_back = self.back_torque(state.exo_qpos, state.exo_qvel, h_pitch, h_pitch_rate)
         joint_force = jnp.zeros(self.mj_exo.nv).at[self.pitch_dof].set(torque_back)
         # Viscous joint friction of the exo (zero unless randomised), implicit like every damper.
         joint_force = joint_force - self.joint_damping_extra * state.exo_qvel
