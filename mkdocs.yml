@@ -29,6 +29,7 @@ nav:
   - Overview: index.md
   - Getting started: getting-started.md
   - Design: design.md
+  - Your own subjects: subjects.md
   - Modelling choices: modelling-choices.md
   - Reading the eval report: eval-report.md
   - Exported policies: exports.md

@@ -36,7 +36,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from lehpa_mjx import cli
-from lehpa_mjx.sim import constants
+from lehpa_mjx.sim import constants, subject as subject_lib
 from lehpa_mjx import policy_numpy
 from lehpa_mjx.deploy import bundle, c_source
 from lehpa_mjx.policy_numpy import BIN_NAME, FORMAT_VERSION, MANIFEST_NAME, PolicyFileError, load_flat, sha256_file
@@ -431,10 +431,12 @@ def build_manifest(
     source=None,
     platforms: Sequence[str] = DEFAULT_PLATFORMS,
     deploy: Optional[Mapping[str, Any]] = None,
+    subject: Optional[Mapping[str, Any]] = None,
     extra: Optional[Mapping[str, Any]] = None,
 ) -> dict:
     """policy.json: everything a reader needs besides the numbers in policy.bin; its last
     field, field_sha256, hashes every other one (policy_numpy.check_field_hashes).
+    `subject`: the walker it was trained on (`subject_record`; format_version 4).
     `deploy`: the deployment files' field (bundle.write_bundle; format_version 4, else 3);
     `extra`: fields set last (created_utc kept by --regenerate, regenerated_utc, ...)."""
     entries, offset = [], 0
@@ -481,6 +483,8 @@ def build_manifest(
         manifest["mirror"] = dict(layout.mirror)
     if deploy is not None:
         manifest["deploy"] = dict(deploy)
+    if subject is not None:
+        manifest["subject"] = dict(subject)
     manifest.update(extra or {})
     manifest[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(manifest)
     return manifest
@@ -521,8 +525,34 @@ def export_params(
         td3_config=td3_config_json,
         source=source,
         platforms=platforms,
+        subject=subject_record(fields_env(training_config, env_config)),
     )
     return _write_deployed(out_dir, tensors, layout, fields, {}, weights_dtype)
+
+
+def fields_env(training_config: Optional[Mapping[str, Any]], env_config: Optional[Mapping[str, Any]]) -> Mapping:
+    """The env section a policy was trained with (its training config's, else `env_config`)."""
+    if training_config is not None and isinstance(training_config.get("env"), Mapping):
+        return training_config["env"]
+    return env_config or {}
+
+
+def subject_record(env: Mapping[str, Any]) -> dict:
+    """What policy.json records of the walkers in `env` (an env config dict): the subject's
+    name and SHA-256 (lehpa_mjx.sim.subject), and those of the training pool's subjects; a
+    subject not found here keeps its name with no hash."""
+
+    def identity(spec: str) -> dict:
+        try:
+            return subject_lib.load(spec).identity()
+        except subject_lib.SubjectError:
+            return {"name": pathlib.Path(spec).name, "sha256": None}
+
+    record = identity(str(env.get("subject", "")))
+    pool = (env.get("randomization") or {}).get("subjects") or ()
+    if pool:
+        record["pool"] = [identity(str(spec)) for spec in pool]
+    return record
 
 
 def _write_deployed(out_dir: pathlib.Path, tensors, layout: PolicyLayout, fields, extra, weights_dtype: str) -> dict:
@@ -777,6 +807,7 @@ def regenerate(directory, weights_dtype: Optional[str] = None) -> dict:
         td3_config=old.get("td3_config"),
         source=old.get("source"),
         platforms=platforms,
+        subject=subject_record(fields_env(old["training_config"], None)),
     )
     draft = build_manifest(tensors, layout, **fields)
     _check_same(path, old, draft, POLICY_FIELDS, "not regenerating")

@@ -200,7 +200,7 @@ _FIELDS = {  # field: (check, what a valid value is); cross-field checks in vali
 }
 
 
-_OPTIONAL_FIELDS = {"mirror": 3, "regenerated_utc": 4}  # field: the first format_version that may have it
+_OPTIONAL_FIELDS = {"mirror": 3, "regenerated_utc": 4, "subject": 4}  # field: the first format_version that may have it
 _REQUIRED_FROM = {"deploy": 4}  # field: the first format_version that must have it
 _DEPLOY_KEYS = {"files", "onnx_opset", "c_weights_dtype"}
 
@@ -213,6 +213,18 @@ def _is_deploy(v) -> bool:
         and all(_is_file_name(k) and _is_hex64(h) for k, h in v["files"].items())
         and _is_int(v["onnx_opset"])
         and v["c_weights_dtype"] in ("float32", "float16")
+    )
+
+
+def _is_subject(v, pool: bool = False) -> bool:
+    """The walker a policy was trained on: {"name", "sha256" (or None)[, "pool": [...]]}."""
+    keys = {"name", "sha256"} | ({"pool"} if pool and isinstance(v, dict) and "pool" in v else set())
+    return (
+        isinstance(v, dict)
+        and set(v) == keys
+        and isinstance(v["name"], str)
+        and (v["sha256"] is None or _is_hex64(v["sha256"]))
+        and ("pool" not in v or (isinstance(v["pool"], list) and all(_is_subject(x) for x in v["pool"])))
     )
 
 
@@ -245,6 +257,8 @@ def validate_manifest(manifest: dict, path=MANIFEST_NAME) -> None:
         )
     if "regenerated_utc" in manifest and not isinstance(manifest["regenerated_utc"], str):
         _fail(path, "regenerated_utc", "must be a string")
+    if "subject" in manifest and not _is_subject(manifest["subject"], pool=True):
+        _fail(path, "subject", "must be an object of name, sha256 (or null) and optionally pool (a list of such)")
     for name, (check, valid) in _FIELDS.items():
         if name not in manifest:
             _fail(path, name, "is missing")

@@ -290,3 +290,21 @@ def test_an_env_on_a_subject_has_its_body_stride_and_delta():
     assert env_lib.ExoEnv(env_lib.EnvConfig()).period_scale == 1.0
     with pytest.raises(subject_lib.SubjectError, match="no bundled subject"):
         env_lib.ExoEnv(env_lib.EnvConfig(subject="nobody"))
+
+
+def test_exports_record_the_subjects_they_were_trained_on():
+    from lehpa_mjx import export, policy_numpy
+
+    record = export.subject_record(
+        {"subject": "", "randomization": {"subjects": ["subject01", "opencap_subject4", "elsewhere/walker7"]}}
+    )
+    assert record["name"] == "subject01" and record["sha256"] == subject_lib.default().sha256
+    assert [s["name"] for s in record["pool"]] == ["subject01", "opencap_subject4", "walker7"]
+    assert record["pool"][1]["sha256"] == subject_lib.load("opencap_subject4").sha256
+    assert record["pool"][2]["sha256"] is None  # not here: its name kept, no hash
+    manifest = policy_numpy.read_manifest(constants.RESULTS_DIR / "best")
+    assert manifest["subject"] == export.subject_record({})
+    bad = {**manifest, "subject": {"name": "x"}}
+    bad[policy_numpy.HASH_FIELD] = policy_numpy.field_hashes(bad)
+    with pytest.raises(policy_numpy.PolicyFileError, match="subject"):
+        policy_numpy.validate_manifest(bad)
