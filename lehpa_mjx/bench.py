@@ -19,11 +19,16 @@ import statistics
 import sys
 import time
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 import mujoco
 
-from lehpa_mjx import cli, progress as progress_lib
+from lehpa_mjx.infra import cli, progress as progress_lib
 from lehpa_mjx.sim import constants, exo_dynamics, physics
 
 

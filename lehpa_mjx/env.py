@@ -26,7 +26,7 @@ import numpy as np
 from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 
-from lehpa_mjx import config_util, jax_util
+from lehpa_mjx.infra import config_util, jax_util
 from lehpa_mjx.sim import constants, gait, physics, randomize, subject as subject_lib
 
 CONTROL_MODES = ("pd", "passive")
@@ -331,7 +331,7 @@ class ExoEnv(brax_base.Env):
         )
 
     def program_key(self) -> Optional[str]:
-        """What this env's traced programs depend on besides the code (lehpa_mjx.compile_cache):
+        """What this env's traced programs depend on besides the code (lehpa_mjx.infra.compile_cache):
         its config, model and Delta; None where a wearer pool was given (not keyed)."""
         if self._given_wearer_pool:
             return None

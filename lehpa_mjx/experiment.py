@@ -19,9 +19,15 @@ import os
 import pathlib
 import sys
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 
-from lehpa_mjx import cli, timeline, training
+from lehpa_mjx.infra import cli, timeline
+from lehpa_mjx import training
 from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 

@@ -30,12 +30,17 @@ import time
 import warnings
 from typing import Any, Mapping, NamedTuple, Optional, Sequence, Union
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from lehpa_mjx import cli
+from lehpa_mjx.infra import cli
 from lehpa_mjx.sim import constants, subject as subject_lib
 from lehpa_mjx import policy_numpy
 from lehpa_mjx.deploy import bundle, c_source

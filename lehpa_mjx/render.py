@@ -21,13 +21,19 @@ import sys
 import warnings
 from typing import Any, Callable, NamedTuple, Optional, Sequence
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import tqdm
 
-from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.infra import cli
+from lehpa_mjx import env as env_lib
 from lehpa_mjx.sim import constants, model as model_lib, physics, subject as subject_lib
 
 # By name too: in Trajectory the field `physics` hides the module from the type checker.

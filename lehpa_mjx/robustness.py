@@ -21,13 +21,19 @@ import sys
 import time
 from typing import Callable, Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.infra import cli
+from lehpa_mjx import env as env_lib
 from lehpa_mjx.sim import constants, gait, model as model_lib, randomize, subject as subject_lib
-from lehpa_mjx import progress as progress_lib
+from lehpa_mjx.infra import progress as progress_lib
 from lehpa_mjx.eval import metrics, protocol
 
 DEFAULT_RANDOM_WEARERS = 64

@@ -22,10 +22,16 @@ import tempfile
 import time
 from typing import Callable, NamedTuple, Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import mujoco
 import numpy as np
 
-from lehpa_mjx import cli, env as env_lib, export, policy_numpy, progress as progress_lib
+from lehpa_mjx.infra import cli, progress as progress_lib
+from lehpa_mjx import env as env_lib, export, policy_numpy
 from lehpa_mjx.deploy import bundle, c_source, contract as contract_lib
 from lehpa_mjx.eval import metrics, protocol
 from lehpa_mjx.sim import constants, hei, physics

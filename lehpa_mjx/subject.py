@@ -20,9 +20,15 @@ import sys
 import time
 from typing import Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import numpy as np
 
-from lehpa_mjx import cli, validate
+from lehpa_mjx.infra import cli
+from lehpa_mjx import validate
 from lehpa_mjx.sim import calibrate, constants, gait, model as model_lib, opensim, passive, physics, reconcile
 from lehpa_mjx.sim import stride as stride_lib, subject as subject_lib
 

@@ -20,9 +20,15 @@ import os
 import pathlib
 import sys
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 
-from lehpa_mjx import cli, training
+from lehpa_mjx.infra import cli
+from lehpa_mjx import training
 from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
@@ -43,7 +49,7 @@ def _config_of(args, parser) -> tuple[str, training.TrainConfig, pathlib.Path]:
     try:
         config = training.TrainConfig.from_recorded(json.loads(saved.read_text()))
     except (ValueError, TypeError, AttributeError) as err:  # a bad key or value, or not JSON
-        raise ValueError(f"{saved}: {err}") from err  # one line and exit code 2 (lehpa_mjx.cli)
+        raise ValueError(f"{saved}: {err}") from err  # one line and exit code 2 (lehpa_mjx.infra.cli)
     return args.resume.name, config, args.resume
 
 

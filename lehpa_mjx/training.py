@@ -14,7 +14,6 @@ what Ctrl-C does: docs/getting-started.md.
 """
 
 import concurrent.futures
-import csv
 import dataclasses
 import json
 import math
@@ -29,15 +28,17 @@ import numpy as np
 import tqdm
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import (
+from lehpa_mjx.infra import (
+    background,
     cli,
     compile_cache,
+    csv_log,
     config_util,
-    env as env_lib,
     jax_util,
     tensorboard_log,
     timeline as timeline_lib,
 )
+from lehpa_mjx import env as env_lib
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import checkpoint as checkpoint_lib
@@ -214,7 +215,7 @@ class Programs(NamedTuple):
 
     def compile_init(self):
         """A future of the seeded initial TrainState (compiled and run in the background)."""
-        return cli.in_background(lambda: self.traced_init.compile()(self.keys))
+        return background.in_background(lambda: self.traced_init.compile()(self.keys))
 
     def compile_chunk(self, iterations: int) -> "ChunkCompile":
         """The chunk for `iterations`, a function of the state, traced then compiled in the
@@ -232,7 +233,7 @@ class Programs(NamedTuple):
             traced.set_result(None)
             return program.compile()
 
-        return ChunkCompile(traced, cli.in_background(compile_))
+        return ChunkCompile(traced, background.in_background(compile_))
 
 
 class ChunkCompile(NamedTuple):
@@ -268,7 +269,7 @@ def over_seeds(fn, seeds: int, in_axes=0):
 def make_programs(env, config: td3_lib.TD3Config, run: RunConfig) -> Programs:
     """jit(vmap(init)) and jit(vmap(chunk)) over the seeds (`over_seeds`), envs and replay
     data split over `run.devices` devices (td3.make_train); their traced programs are kept
-    where `env` has a `program_key()` (lehpa_mjx.compile_cache)."""
+    where `env` has a `program_key()` (lehpa_mjx.infra.compile_cache)."""
     mesh = td3_lib.make_mesh(run.devices)
     learner = td3_lib.make_train(env, config, mesh)
     keys = jax.vmap(jax.random.key)(config.seed + jnp.arange(run.seeds))
@@ -312,40 +313,13 @@ LOG_COLUMNS = (
 )
 
 
-class CsvLog:
-    """CSV log flushed per row. With `keep_until_env_steps` (a resume), the rows of an
-    existing file up to that env step are kept and later ones dropped; else a fresh file."""
-
-    def __init__(self, path: pathlib.Path, columns, keep_until_env_steps: Optional[int] = None):
-        self.path, self.columns = path, list(columns)
-        rows = []
-        if path.exists() and keep_until_env_steps is not None:
-            with path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(float(r["env_steps"])) <= keep_until_env_steps]
-        self.file = path.open("w", newline="")
-        self.writer = csv.DictWriter(self.file, self.columns, extrasaction="ignore")
-        self.writer.writeheader()
-        self.writer.writerows(rows)
-        self.file.flush()
-
-    def write(self, row: Mapping[str, Any]) -> None:
-        """One row; a non-finite number (a mean over no finished episode) is left empty."""
-        self.writer.writerow(
-            {k: "" if isinstance(v, (float, np.floating)) and not math.isfinite(v) else v for k, v in row.items()}
-        )
-        self.file.flush()
-
-    def close(self) -> None:
-        self.file.close()
-
-
 class Outcome(NamedTuple):
     state: Any  # the final TrainState (seeded), None where a chunk that Ctrl-C stopped held it
     stopped_by: str  # "budget" (env steps or time), "interrupted (Ctrl-C)" or the non-finite chunk
     wall_clock_s: float  # of the whole run, earlier sessions of a resumed one included
     env_steps: int  # per seed
     final_evaluations: Optional[list]  # the evaluation of `state`, if the run has an evaluation
-    timeline: timeline_lib.Timeline  # when each stage happened (lehpa_mjx.timeline)
+    timeline: timeline_lib.Timeline  # when each stage happened (lehpa_mjx.infra.timeline)
 
 
 class Clock:
@@ -570,7 +544,7 @@ def _loop(compiled_chunk, state, host, clock, config, run, out_dir, writers, eva
     kept = session.env_steps if host else None  # a resume keeps the log up to its checkpoint
     # One TensorBoard writer for the log and the curve: two in one folder may pick the same
     # event file name (its time in seconds) and overwrite each other.
-    log = CsvLog(out_dir / "log.csv", LOG_COLUMNS, kept)
+    log = csv_log.CsvLog(out_dir / "log.csv", LOG_COLUMNS, kept)
     if evaluation is not None:
         evaluation.open_log(out_dir, clock, kept, scalars, timeline)
     bar = _progress_bar(run, clock, session.env_steps, progress)

@@ -18,13 +18,19 @@ import pathlib
 import sys
 import time
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from matplotlib.figure import Figure
 
-from lehpa_mjx import cli, env as env_lib, policy_numpy
+from lehpa_mjx.infra import cli
+from lehpa_mjx import env as env_lib, policy_numpy
 from lehpa_mjx.sim import constants, gait, model as model_lib, physics, subject as subject_lib
 from lehpa_mjx.sim import validation as measures
 from lehpa_mjx.sim.validation import ALL_BOUNDS, BOUNDS, GRF_BOUNDS, FootForces

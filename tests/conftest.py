@@ -1,13 +1,13 @@
 """Shared test set-up."""
 
-import os
+from lehpa_mjx.infra import runtime
 
-import jax
-import pytest
+# As every command does, before any test module imports jax or mujoco: quiet libraries,
+# headless rendering (tests/test_render.py) and the compilation cache.
+runtime.configure()
 
-# Headless rendering (tests/test_render.py): mujoco picks its GL backend when it is
-# first imported, which any test module may do first.
-os.environ.setdefault("MUJOCO_GL", "egl")
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 
 @pytest.fixture

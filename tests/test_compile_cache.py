@@ -1,4 +1,4 @@
-"""lehpa_mjx.compile_cache's traced programs: kept under their key and read back instead
+"""lehpa_mjx.infra.compile_cache's traced programs: kept under their key and read back instead
 of tracing, never for a key they were not traced for, and a bad file is traced again."""
 
 import jax
@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import compile_cache, env as env_lib
+from lehpa_mjx.infra import compile_cache
+from lehpa_mjx import env as env_lib
 from lehpa_mjx.sim import physics, randomize
 
 # test_physics and test_validate turn the checker on globally when imported, and with it

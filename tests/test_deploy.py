@@ -16,7 +16,8 @@ import numpy as np
 import onnx
 import pytest
 
-from lehpa_mjx import cli, env as env_lib, export, policy_numpy, sim2sim
+from lehpa_mjx.infra import cli
+from lehpa_mjx import env as env_lib, export, policy_numpy, sim2sim
 from lehpa_mjx.deploy import bundle, c_source, contract as contract_lib, onnx_graph
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import learner

@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.infra import cli
+from lehpa_mjx import env as env_lib
 from lehpa_mjx.sim import constants, physics
 from lehpa_mjx import td3
 from lehpa_mjx import train as train_lib

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from lehpa_mjx import cli
+from lehpa_mjx.infra import cli
 from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.eval import protocol

@@ -12,8 +12,9 @@ import jax
 import numpy as np
 import pytest
 
-from lehpa_mjx import cli, env as env_lib, policy_numpy, tensorboard_log, training
-from lehpa_mjx import timeline as timeline_lib
+from lehpa_mjx.infra import background, tensorboard_log
+from lehpa_mjx import env as env_lib, policy_numpy, training
+from lehpa_mjx.infra import timeline as timeline_lib
 from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
@@ -233,7 +234,7 @@ def test_host_and_device_evaluations_agree(tmp_path):
         assert ev.on_host == (where == "host")
         ev.baseline = concurrent.futures.Future()
         ev.baseline.set_result((passive, passive, np.zeros(N_SPEEDS, bool)))
-        ev.compiled = cli.in_background(lambda: ev.trace(programs.abstract_state).compile())
+        ev.compiled = background.in_background(lambda: ev.trace(programs.abstract_state).compile())
         marks = timeline_lib.Timeline()
         (tmp_path / where).mkdir()
         ev.open_log(tmp_path / where, lambda: 7.0, None, tensorboard_log.ScalarLog(tmp_path / where), marks)
@@ -300,7 +301,7 @@ def test_time_based_evaluations_wait_for_the_sweep_and_chunk_based_ones_do_not()
 def test_the_sweeps_compile_after_the_training_chunk():
     chunk_compiled = concurrent.futures.Future()
     started = []
-    sweep = cli.in_background(cli.after(chunk_compiled, lambda: started.append("sweep") or "compiled"))
+    sweep = background.in_background(background.after(chunk_compiled, lambda: started.append("sweep") or "compiled"))
     assert not sweep.done() and not concurrent.futures.wait([sweep], timeout=0.3).done
     assert started == []
     chunk_compiled.set_exception(RuntimeError("the chunk failed"))  # its waiter reports it; the sweep goes on

@@ -13,7 +13,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
-from lehpa_mjx import cli, export, policy_numpy
+from lehpa_mjx.infra import cli
+from lehpa_mjx import export, policy_numpy
 from lehpa_mjx.sim import constants
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.td3 import networks as td3_networks

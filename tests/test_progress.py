@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import progress
+from lehpa_mjx.infra import progress
 
 
 def _counter(chunk):

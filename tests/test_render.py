@@ -5,7 +5,8 @@ One short jitted rollout (oracle and passive mode, a few frames of small images)
 import numpy as np
 import pytest
 
-from lehpa_mjx import cli, render
+from lehpa_mjx.infra import cli
+from lehpa_mjx import render
 from lehpa_mjx.sim import constants, physics
 
 WIDTH, HEIGHT = 192, 96

@@ -1,5 +1,7 @@
-"""Start-up behaviour of every command: no import noise, the compilation cache."""
+"""Start-up behaviour of every command: no import noise, the compilation cache; importing
+the package sets nothing up."""
 
+import ast
 import json
 import os
 import subprocess
@@ -8,8 +10,10 @@ import time
 
 import pytest
 
-from lehpa_mjx import compile_cache
+from lehpa_mjx.infra import compile_cache, paths, runtime
 from lehpa_mjx.sim import constants
+
+CONFIGURED = "from lehpa_mjx.infra import runtime; runtime.configure(); "  # what a command does first
 
 
 def _python(args, tmp_path, **env):
@@ -26,10 +30,43 @@ def test_help_prints_usage_and_nothing_else(tmp_path):
     assert "warp" not in out.stdout.lower() and out.stderr == ""
 
 
+def test_importing_the_package_sets_nothing_up(tmp_path):
+    """The numpy reader of an export (and the runtime module) import neither jax nor mujoco,
+    and change no setting of the process: only a command's runtime.configure() does."""
+    code = (
+        "import os, sys, lehpa_mjx.policy_numpy, lehpa_mjx.infra.runtime; "
+        "assert 'jax' not in sys.modules and 'mujoco' not in sys.modules, 'imported'; "
+        "print([k for k in ('XLA_FLAGS', 'MUJOCO_GL', 'TF_CPP_MIN_LOG_LEVEL') if k in os.environ])"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "MUJOCO_GL", "TF_CPP_MIN_LOG_LEVEL")}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300
+    )
+    assert out.returncode == 0 and out.stdout.strip() == "[]", (out.stdout, out.stderr)
+
+
+def _command_modules() -> list:
+    return [p for p in paths.PACKAGE_DIR.rglob("*.py") if "\ndef main(argv" in p.read_text()]
+
+
+@pytest.mark.parametrize("path", _command_modules(), ids=lambda p: str(p.relative_to(paths.PACKAGE_DIR)))
+def test_every_command_configures_the_process_before_jax_loads(path):
+    """A command module calls runtime.configure() when it runs as __main__, above every
+    import but the standard library's and runtime's own: jaxlib reads its log level and
+    mujoco picks its GL backend when they load."""
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.If) and "runtime.configure()" in ast.unparse(node) and "__main__" in ast.unparse(node):
+            return
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            module = node.names[0].name if isinstance(node, ast.Import) else node.module
+            assert module == "lehpa_mjx.infra" or module.split(".")[0] in sys.stdlib_module_names, ast.unparse(node)
+    pytest.fail('no `if __name__ == "__main__": runtime.configure()`')
+
+
 def test_xla_log_lines_are_off_unless_verbose(tmp_path):
     """XLA's C++ log below FATAL (its "Very slow compile?" banner is an ERROR line) is off by
     default, set before jaxlib loads; a level the user set is kept."""
-    code = "import os, lehpa_mjx, jax; print(os.environ['TF_CPP_MIN_LOG_LEVEL'])"
+    code = CONFIGURED + "import os, jax; print(os.environ['TF_CPP_MIN_LOG_LEVEL'])"
     env = {k: v for k, v in os.environ.items() if k not in ("TF_CPP_MIN_LOG_LEVEL", "LEHPA_VERBOSE")}
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300
@@ -47,10 +84,10 @@ def test_xla_log_lines_are_off_unless_verbose(tmp_path):
 
 
 def test_rendering_is_headless_by_default(tmp_path):
-    """Importing the package picks mujoco's EGL backend unless MUJOCO_GL says otherwise:
-    mujoco chooses when its rendering module is imported, which importing mjx does."""
+    """A command picks mujoco's EGL backend unless MUJOCO_GL says otherwise: mujoco chooses
+    when it is first imported."""
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
-    code = "import lehpa_mjx, mujoco.rendering.classic.gl_context as g; print(g.GLContext.__module__)"
+    code = CONFIGURED + "import mujoco.rendering.classic.gl_context as g; print(g.GLContext.__module__)"
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300
     )
@@ -67,11 +104,11 @@ def test_cache_directory_choice(monkeypatch, tmp_path):
 
 
 def test_a_compiled_program_lands_in_the_cache(tmp_path):
-    """Importing lehpa_mjx turns the persistent cache on: a jitted program compiled in
-    one process is written there (the next process loads it instead of compiling)."""
+    """A command turns the persistent cache on: a jitted program compiled in one process
+    is written there (the next process loads it instead of compiling)."""
     cache = tmp_path / "cache"
-    program = (
-        "import lehpa_mjx, jax, jax.numpy as jnp; "
+    program = CONFIGURED + (
+        "import jax, jax.numpy as jnp; "
         "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0); "
         "print(jax.config.jax_compilation_cache_dir); "
         "jax.jit(lambda x: jnp.sin(x) * 2.0)(jnp.ones(3)).block_until_ready()"
@@ -105,7 +142,7 @@ def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
     ids=["export", "eval", "render", "passive", "export-verbose"],
 )
 def test_an_input_error_is_one_line_and_exit_code_2(tmp_path, args, says):
-    """A wrong path is one `error: ...` line on stderr and exit code 2 (lehpa_mjx.cli), before
+    """A wrong path is one `error: ...` line on stderr and exit code 2 (lehpa_mjx.infra.cli), before
     anything compiles; --verbose prints the traceback above it."""
     (tmp_path / "empty").mkdir()
     (tmp_path / "a_file").write_text("")
@@ -175,9 +212,9 @@ def test_an_error_while_compiling_in_the_background_exits_at_once(tmp_path, erro
     run of 2026-12-15 that lacked tensorboardX ended in a segmentation fault)."""
     script = (
         "import sys, time\n"
-        "from lehpa_mjx import cli\n"
+        "from lehpa_mjx.infra import background, cli\n"
         "def main(argv):\n"
-        "    cli.in_background(time.sleep, 60)\n"
+        "    background.in_background(time.sleep, 60)\n"
         f"    raise {error}\n"
         "sys.exit(cli.run(main))\n"
     )
@@ -191,10 +228,10 @@ def test_an_input_error_in_process_ignores_earlier_background_work():
     session): an input error returns its exit code and the process goes on."""
     import threading
 
-    from lehpa_mjx import cli
+    from lehpa_mjx.infra import background, cli
 
     release = threading.Event()
-    cli.in_background(release.wait, 60)
+    background.in_background(release.wait, 60)
 
     def bad_input(argv):
         raise FileNotFoundError("no such policy")
@@ -210,7 +247,7 @@ def test_ctrl_c_while_writing_results_is_deferred(capsys):
     to a SIGINT while writing them)."""
     import signal
 
-    from lehpa_mjx import cli
+    from lehpa_mjx.infra import cli
 
     before = signal.getsignal(signal.SIGINT)
     with cli.interrupt_deferred("writing the results"):
@@ -225,13 +262,10 @@ def test_ctrl_c_while_writing_results_is_deferred(capsys):
 
 
 def test_gpu_xla_flags_are_added_unless_the_caller_set_them():
-    import lehpa_mjx
-
-    assert lehpa_mjx.with_gpu_xla_flags("") == "--xla_gpu_enable_triton_gemm=false"
+    assert runtime.with_gpu_xla_flags("") == "--xla_gpu_enable_triton_gemm=false"
     assert (
-        lehpa_mjx.with_gpu_xla_flags("--xla_dump_to=/tmp/d")
-        == "--xla_dump_to=/tmp/d --xla_gpu_enable_triton_gemm=false"
+        runtime.with_gpu_xla_flags("--xla_dump_to=/tmp/d") == "--xla_dump_to=/tmp/d --xla_gpu_enable_triton_gemm=false"
     )
     mine = "--xla_gpu_enable_triton_gemm=true --xla_dump_to=/tmp/d"
-    assert lehpa_mjx.with_gpu_xla_flags(mine) == mine
-    assert "--xla_gpu_enable_triton_gemm" in os.environ["XLA_FLAGS"]  # set when the package was imported
+    assert runtime.with_gpu_xla_flags(mine) == mine
+    assert "--xla_gpu_enable_triton_gemm" in os.environ["XLA_FLAGS"]  # set by configure() (tests/conftest.py)

@@ -8,7 +8,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from lehpa_mjx import cli, subject as subject_cli
+from lehpa_mjx.infra import cli
+from lehpa_mjx import subject as subject_cli
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.sim import constants, gait, opensim, stride as stride_lib, subject as subject_lib
 

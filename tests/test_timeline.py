@@ -1,11 +1,11 @@
-"""lehpa_mjx.timeline: a process's age from /proc, and marks from background threads."""
+"""lehpa_mjx.infra.timeline: a process's age from /proc, and marks from background threads."""
 
 import concurrent.futures
 import subprocess
 import sys
 import textwrap
 
-from lehpa_mjx import timeline as timeline_lib
+from lehpa_mjx.infra import timeline as timeline_lib
 
 
 def test_process_age_counts_from_the_process_start():

@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import compile_cache, training
+from lehpa_mjx.infra import compile_cache, csv_log
+from lehpa_mjx import training
 from lehpa_mjx.td3 import checkpoint, learner
 from test_td3 import ChainEnv, CountingEnv, NanEnv  # tests/ is on sys.path (rootdir conftest)
 
@@ -219,7 +220,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path, capsys):
 
 def test_csv_log_leaves_nothing_to_report_empty(tmp_path):
     """A mean over no finished episode (nan) is written as an empty field, not "nan"."""
-    log = training.CsvLog(tmp_path / "log.csv", ["env_steps", "episode_return", "critic_loss"])
+    log = csv_log.CsvLog(tmp_path / "log.csv", ["env_steps", "episode_return", "critic_loss"])
     log.write({"env_steps": 16, "episode_return": float("nan"), "critic_loss": np.float32(0.5)})
     log.write({"env_steps": 32, "episode_return": np.float32("nan"), "critic_loss": 0.25})
     log.close()

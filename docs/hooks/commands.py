@@ -4,7 +4,8 @@ exists.
 
 A command is any module of the package that defines `def main(argv`: a new one appears
 on the page without an edit here. All of them are imported in this one process (jax
-once) and run with `--help`, stdout captured and argparse's SystemExit caught.
+once, after `runtime.configure()` as a command does) and run with `--help`, stdout
+captured and argparse's SystemExit caught.
 """
 
 import contextlib
@@ -70,6 +71,9 @@ def page() -> str:
         "and exit code 2 ([Getting started](getting-started.md#output-and-errors)).",
         "",
     ]
+    from lehpa_mjx.infra import runtime
+
+    runtime.configure()  # as each command does before it imports jax and mujoco (quiet, headless)
     commands = command_modules()
     lines += [f"- [`{command}`](#{command.replace('.', '')})" for command, _ in commands]
     for command, module in commands:

@@ -12,9 +12,15 @@ import sys
 import tempfile
 import time
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 
-from lehpa_mjx import cli, env as env_lib
+from lehpa_mjx.infra import cli
+from lehpa_mjx import env as env_lib
 from lehpa_mjx.sim import constants, subject as subject_lib
 from lehpa_mjx.eval import metrics, protocol, report
 

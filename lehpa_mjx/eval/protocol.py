@@ -20,7 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import compile_cache, env as env_lib, progress as progress_lib
+from lehpa_mjx.infra import compile_cache, progress as progress_lib
+from lehpa_mjx import env as env_lib
 from lehpa_mjx.sim import constants
 
 # Policy steps per call of the sweep's compiled chunk (1.2 s of walking): the progress
@@ -150,7 +151,7 @@ def run_sweep(
     """Passive, oracle and (if given) `policy_fn(obs (n_obs,)) -> action (4,)` at each speed;
     `progress`: a compile line and a bar over the policy steps (on stderr); `policy_key`:
     names policy_fn and all it closes over (an export manifest's hash), so that the sweep's
-    traced program is kept (lehpa_mjx.compile_cache) as passive/oracle's is."""
+    traced program is kept (lehpa_mjx.infra.compile_cache) as passive/oracle's is."""
     pd_env = _pd_env(env_config, model, record_substep_hei=True)
     passive_env = _passive_env(env_config, pd_env.model, record_substep_hei=True)
     plan = _plan(speeds_kmh, cycles, warmup_cycles, pd_env.dt, pd_env.model.wearer.stride_length_m)

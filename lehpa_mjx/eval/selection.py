@@ -22,7 +22,8 @@ import jax
 import numpy as np
 import tqdm
 
-from lehpa_mjx import cli, compile_cache, export, tensorboard_log, training
+from lehpa_mjx.infra import background, compile_cache, csv_log, tensorboard_log
+from lehpa_mjx import export
 from lehpa_mjx import td3 as td3_lib
 from lehpa_mjx.eval import metrics, protocol, report
 from lehpa_mjx.sim import constants, physics
@@ -174,7 +175,7 @@ def _side_by_side(program, speeds: list[protocol.SpeedInputs], axis: int):
     """program(*inputs) of every speed on a thread of its own (a CPU runs a program on the
     thread that calls it: one thread's calls run one after the other), its outputs (a
     tuple of arrays) stacked at `axis` on the host."""
-    runs = [cli.in_background(lambda x=x: jax.device_get(program(*x))) for x in speeds]
+    runs = [background.in_background(lambda x=x: jax.device_get(program(*x))) for x in speeds]
     results = [run.result() for run in runs]
     return [np.stack(parts, axis=axis) for parts in zip(*results)]
 
@@ -205,8 +206,8 @@ class PaperEvaluation:
         self.first_paper_target: list = [None] * self.seeds  # (wall, env_steps) per seed
         self.last_wall = -math.inf
         self.latest: list[Evaluation] = []  # the last evaluation recorded
-        self.curve: Optional[training.CsvLog] = None
-        self.timeline = None  # the run's lehpa_mjx.timeline.Timeline (open_log)
+        self.curve: Optional[csv_log.CsvLog] = None
+        self.timeline = None  # the run's lehpa_mjx.infra.timeline.Timeline (open_log)
         self.baseline: Optional[concurrent.futures.Future] = None
         self.compiled: Optional[concurrent.futures.Future] = None  # of the compiled sweep
         self._pending: list[_Pending] = []  # begun on the host, in order
@@ -223,7 +224,9 @@ class PaperEvaluation:
         compile (lehpa_mjx.training). Returns the futures by what they do."""
         env_key = self.env.program_key() if self.config.run.devices == 1 else None  # as training's
         key = None if env_key is None else repr((env_key, self.config.td3, self.seeds, self.cycles, self.on_host))
-        self.compiled = cli.in_background(cli.after(after, lambda: self.trace(abstract_state, key).compile()))
+        self.compiled = background.in_background(
+            background.after(after, lambda: self.trace(abstract_state, key).compile())
+        )
         started = {"evaluation sweep compiled": self.compiled}
         if not resume:
             baseline_key = None if env_key is None else repr((env_key, self.cycles, self.on_host))
@@ -280,7 +283,9 @@ class PaperEvaluation:
             return tuple(_side_by_side(program, each, axis=0))
 
         compute = on_host if self.on_host else on_device
-        return cli.in_background(cli.after(after, lambda: compile_cache.computed("baseline", key, compute)))
+        return background.in_background(
+            background.after(after, lambda: compile_cache.computed("baseline", key, compute))
+        )
 
     def open_log(
         self,
@@ -293,7 +298,7 @@ class PaperEvaluation:
         """curve.csv (kept up to a resume's checkpoint), the loop's TensorBoard writer and
         the run's timeline (each evaluation marked when its result is in)."""
         self.out_dir, self.clock, self.scalars, self.timeline = out_dir, clock, scalars, timeline
-        self.curve = training.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS, keep_until_env_steps)
+        self.curve = csv_log.CsvLog(out_dir / "curve.csv", CURVE_COLUMNS, keep_until_env_steps)
 
     def training_began(self, wall: float) -> None:
         """The first chunk is done (run clock `wall`): a fresh run's first evaluation by
@@ -335,7 +340,7 @@ class PaperEvaluation:
             self.last_wall = self.clock()
             return
         host_params = jax.device_get(params)  # before the next chunk takes the state's buffers
-        future = cli.in_background(self._on_host, host_params, env_steps, what, began)
+        future = background.in_background(self._on_host, host_params, env_steps, what, began)
         self._pending.append(_Pending(env_steps, host_params, future))
         self.last_wall = self.clock()
 

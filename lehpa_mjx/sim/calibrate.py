@@ -20,11 +20,16 @@ import pathlib
 import sys
 from typing import Any, Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax.numpy as jnp
 import numpy as np
 from scipy import interpolate, optimize
 
-from lehpa_mjx import cli
+from lehpa_mjx.infra import cli
 from lehpa_mjx.sim import constants, gait, model as model_lib, opensim, stride as stride_lib
 
 SHANK_PER_THIGH = model_lib.STATURE_FRACTIONS["shank"] / model_lib.STATURE_FRACTIONS["thigh"]

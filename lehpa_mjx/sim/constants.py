@@ -9,16 +9,15 @@ import math
 import pathlib
 import re
 
-# --- files -----------------------------------------------------------------
-# The package's data: a checkout keeps it beside the package (models/,
-# experiments/configs/); a wheel ships the same folders inside the package as
-# lehpa_mjx/sim/models and lehpa_mjx/configs (pyproject.toml's package-dir mapping).
+from lehpa_mjx.infra import paths
+
+# --- files (lehpa_mjx.infra.paths) ---------------------------------------------
 SIM_DIR = pathlib.Path(__file__).resolve().parent
-PACKAGE_DIR = SIM_DIR.parent
-REPO_DIR = PACKAGE_DIR.parent  # the checkout, where IN_CHECKOUT
-IN_CHECKOUT = (REPO_DIR / "pyproject.toml").is_file() and (REPO_DIR / "models").is_dir()
-MODELS_DIR = REPO_DIR / "models" if IN_CHECKOUT else SIM_DIR / "models"
-CONFIGS_DIR = REPO_DIR / "experiments" / "configs" if IN_CHECKOUT else PACKAGE_DIR / "configs"
+PACKAGE_DIR = paths.PACKAGE_DIR
+REPO_DIR = paths.REPO_DIR
+IN_CHECKOUT = paths.IN_CHECKOUT
+MODELS_DIR = paths.MODELS_DIR
+CONFIGS_DIR = paths.CONFIGS_DIR
 GAIT_DIR = MODELS_DIR / "gait"
 SCENE_XML = MODELS_DIR / "scene.xml"
 HUMAN_XML = MODELS_DIR / "human.xml"
@@ -26,8 +25,8 @@ EXO_XML = MODELS_DIR / "exo.xml"
 # Delta measured on this model (the "measured" alternative of docs/design.md): a copy of
 # passive.json's `delta_measured` (`python -m lehpa_mjx.sim.passive --out DIR` writes both).
 DELTA_MEASURED_JSON = MODELS_DIR / "delta_measured.json"
-RESULTS_DIR = REPO_DIR / "experiments" / "results"  # committed results (a checkout's): written only by --out
-RUNS_DIR = (REPO_DIR if IN_CHECKOUT else pathlib.Path.cwd()) / "runs"  # untracked: where commands write by default
+RESULTS_DIR = paths.RESULTS_DIR
+RUNS_DIR = paths.RUNS_DIR
 
 # --- default wearer: GB 10000-1988 P50 Chinese adult male --------------------
 DEFAULT_STATURE_M = 1.678

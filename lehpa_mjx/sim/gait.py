@@ -19,11 +19,16 @@ import pathlib
 import sys
 from typing import Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import flax.struct
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import cli
+from lehpa_mjx.infra import cli
 from lehpa_mjx.sim import constants, opensim, stride as stride_lib
 
 JOINT_NAMES = stride_lib.JOINT_NAMES  # ("trunk_pitch", "hip_r", "knee_r", "ankle_r", "hip_l", "knee_l", "ankle_l")

@@ -20,10 +20,15 @@ import pathlib
 import sys
 from typing import Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import mujoco
 import numpy as np
 
-from lehpa_mjx import cli
+from lehpa_mjx.infra import cli
 from lehpa_mjx.sim import constants
 
 ANTHROPOMETRY_CSV = constants.MODELS_DIR / "anthropometry" / "deleva1996_male.csv"

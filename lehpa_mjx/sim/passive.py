@@ -19,11 +19,16 @@ import sys
 import time
 from typing import Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import cli, progress as progress_lib
+from lehpa_mjx.infra import cli, progress as progress_lib
 from lehpa_mjx.sim import constants, physics, subject as subject_lib
 
 POINT_LOADED_N = 1.0  # a contact point is loaded above this

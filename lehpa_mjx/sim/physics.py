@@ -291,7 +291,7 @@ class CoupledModel:
 
     def fingerprint(self) -> str:
         """sha256 of what the model was built from and of its per-episode fields: the key of
-        its programs' traced-program cache (lehpa_mjx.compile_cache)."""
+        its programs' traced-program cache (lehpa_mjx.infra.compile_cache)."""
         digest = hashlib.sha256(repr((self.wearer, self.exo_design, self.config)).encode())
         for name in sorted(VARIED_FIELDS):
             field = getattr(self, name)

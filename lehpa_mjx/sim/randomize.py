@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import config_util
+from lehpa_mjx.infra import config_util
 from lehpa_mjx.sim import constants, gait, model as model_lib, physics, subject as subject_lib
 
 # Cuffs whose position along their segment is randomised: HEI site indices (HEI_SITES).

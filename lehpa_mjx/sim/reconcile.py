@@ -21,13 +21,18 @@ import sys
 import time
 from typing import Any, Optional
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from scipy import optimize
 
-from lehpa_mjx import cli
+from lehpa_mjx.infra import cli
 from lehpa_mjx.sim import constants, exo_dynamics, gait, physics, subject as subject_lib, validation
 
 N_PHASES = 400  # collocation grid over one stride

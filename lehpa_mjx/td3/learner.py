@@ -24,7 +24,7 @@ import optax
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec
 
-from lehpa_mjx import config_util, jax_util
+from lehpa_mjx.infra import config_util, jax_util
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import losses as td3_losses
 from lehpa_mjx.td3 import networks as td3_networks

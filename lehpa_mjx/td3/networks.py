@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from lehpa_mjx import policy_numpy
 
 NUM_CRITICS = 2
 NORMALIZED_OBS_CLIP = 10.0  # |normalised obs| is clipped to this
@@ -87,7 +86,8 @@ def check_mirror(mirror: Mirror, observation_size: int, action_size: int) -> Non
         ("observation_index", mirror.observation_index, observation_size),
         ("action_index", mirror.action_index, action_size),
     ):
-        if not policy_numpy.is_self_inverse_permutation(list(index), size):  # the exports' own check
+        ints = all(isinstance(i, int) and not isinstance(i, bool) for i in index)
+        if not (ints and sorted(index) == list(range(size)) and [index[i] for i in index] == list(range(size))):
             raise ValueError(f"Mirror.{name} must be a self-inverse permutation of range({size}), got {list(index)}")
 
 

@@ -26,7 +26,7 @@ from typing import Any, Callable, NamedTuple, Optional
 import jax
 import numpy as np
 
-from lehpa_mjx.sim import constants
+from lehpa_mjx.infra import paths
 
 ENV_VAR = "LEHPA_COMPILATION_CACHE"
 # Programs that compile faster than this are not worth a disk entry; the env step,
@@ -46,8 +46,8 @@ def default_dir():
         return None
     if chosen:
         return pathlib.Path(chosen).expanduser()
-    if constants.IN_CHECKOUT:
-        return constants.REPO_DIR / ".jax_cache"
+    if paths.IN_CHECKOUT:
+        return paths.REPO_DIR / ".jax_cache"
     return pathlib.Path.home() / ".cache" / "lehpa_mjx" / "jax"
 
 
@@ -93,7 +93,7 @@ class Traced(NamedTuple):
 def code_fingerprint() -> str:
     """sha256 of the package's source and model files and of the libraries' versions."""
     digest = hashlib.sha256()
-    for root in (constants.PACKAGE_DIR, constants.MODELS_DIR):
+    for root in (paths.PACKAGE_DIR, paths.MODELS_DIR):
         for path in sorted(root.rglob("*")):
             if path.is_file() and path.suffix in _FINGERPRINTED_SUFFIXES and "__pycache__" not in path.parts:
                 digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())

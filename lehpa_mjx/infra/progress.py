@@ -14,7 +14,7 @@ import jax
 import numpy as np
 import tqdm
 
-from lehpa_mjx import compile_cache
+from lehpa_mjx.infra import compile_cache
 
 
 def bar(total: int, desc: str, unit: str, enabled: bool = True) -> tqdm.tqdm:

@@ -3,11 +3,11 @@
 A wrong path, config or policy file is an `error: <message>` line on stderr and exit
 code 2 (argparse's code for a bad command line); `--verbose` (or the environment
 variable LEHPA_VERBOSE) prints the traceback first and lets the libraries' banners and
-warnings through (see lehpa_mjx/__init__.py). Any other exception is a bug and keeps its
-traceback. Imported by lehpa_mjx/__init__.py before jax, so it imports nothing heavy.
-An error while work started by `in_background` (an XLA compile) still runs ends the
-process at once, after its message: the interpreter's normal shutdown would tear down
-a thread inside XLA, which can crash it (a segmentation fault after the traceback).
+warnings through (lehpa_mjx.infra.runtime). Any other exception is a bug and keeps its
+traceback. Imported by runtime before jax, so it imports nothing heavy. An error while
+work started by `background.in_background` (an XLA compile) still runs ends the process
+at once, after its message: the interpreter's normal shutdown would tear down a thread
+inside XLA, which can crash it (a segmentation fault after the traceback).
 """
 
 import contextlib
@@ -17,6 +17,8 @@ import sys
 import threading
 import traceback
 from typing import Callable, NoReturn, Optional, Sequence
+
+from lehpa_mjx.infra import background
 
 VERBOSE_FLAG = "--verbose"
 VERBOSE_ENV_VAR = "LEHPA_VERBOSE"
@@ -47,30 +49,25 @@ def run(main_fn: Callable[[Optional[Sequence[str]]], Optional[int]], argv: Optio
     SystemExit and KeyboardInterrupt pass through untouched (argparse's errors; the
     commands that handle Ctrl-C themselves exit 130).
     """
-    earlier = set(_BACKGROUND)  # work of an earlier call in this process is not this one's
+    earlier = background.running()  # work of an earlier call in this process is not this one's
     try:
         code = main_fn(argv)
     except INPUT_ERRORS as err:
         if verbose_requested(argv):
             traceback.print_exc()
         print(f"error: {str(err) or type(err).__name__}", file=sys.stderr)
-        if _started_since(earlier):
+        if background.started_since(earlier):
             _exit_now(INPUT_ERROR_EXIT_CODE, _LEFT_RUNNING)
         return INPUT_ERROR_EXIT_CODE
     except Exception:
-        if not _started_since(earlier):
+        if not background.started_since(earlier):
             raise
         traceback.print_exc()
         _exit_now(1, _LEFT_RUNNING)
     return 0 if code is None else code
 
 
-_BACKGROUND: set = set()  # the threads of in_background still running
 _LEFT_RUNNING = "(exiting without waiting for the compiles still running in the background)"
-
-
-def _started_since(earlier: set) -> bool:
-    return any(t.is_alive() for t in set(_BACKGROUND) - earlier)
 
 
 def _exit_now(code: int, message: str) -> NoReturn:
@@ -80,44 +77,6 @@ def _exit_now(code: int, message: str) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
-
-
-def in_background(fn, *args, **kwargs):
-    """fn(*args, **kwargs) in a daemon thread; returns its concurrent.futures.Future.
-
-    The main thread only waits on the result, so Ctrl-C reaches it at once, where inside
-    an XLA compile it would wait for the compile to end (XLA compiles release the GIL,
-    so several compile side by side). A pool's worker would be joined at exit.
-    """
-    import concurrent.futures
-
-    future: concurrent.futures.Future = concurrent.futures.Future()
-
-    def work():
-        try:
-            future.set_result(fn(*args, **kwargs))
-        except BaseException as err:  # handed to whoever waits on the result
-            future.set_exception(err)
-        finally:
-            _BACKGROUND.discard(threading.current_thread())
-
-    thread = threading.Thread(target=work, daemon=True)
-    _BACKGROUND.add(thread)
-    thread.start()
-    return future
-
-
-def after(first, fn):
-    """fn, to run once the future `first` (if any) is done, whatever its outcome (its own
-    waiter sees that): `in_background(after(f, fn))` starts fn when f is done."""
-    import concurrent.futures
-
-    def run():
-        if first is not None:
-            concurrent.futures.wait([first])
-        return fn()
-
-    return run
 
 
 @contextlib.contextmanager

@@ -13,6 +13,8 @@ import pathlib
 import struct
 from typing import Any, Mapping, Optional
 
+from lehpa_mjx.infra import background
+
 # Columns that are a step or a clock, not a curve.
 STEP_COLUMNS = ("seed", "env_steps", "iteration", "grad_updates", "wall_clock_s", "wall_time_s")
 RENAMED = {"global_ratio": "lambda_star"}
@@ -26,14 +28,12 @@ class ScalarLog:
     a queue."""
 
     def __init__(self, run_dir, flush_secs: int = 10, after=None):
-        from lehpa_mjx import cli
-
         def make_writer():
             import tensorboardX
 
             return tensorboardX.SummaryWriter(logdir=str(run_dir), flush_secs=flush_secs)
 
-        self.ready = cli.in_background(cli.after(after, make_writer))  # a future of the writer
+        self.ready = background.in_background(background.after(after, make_writer))  # a future of the writer
         self._queued: list[tuple[str, float, int]] = []
 
     def write(self, group: str, row: Mapping[str, Any], step: int, seed: Optional[int] = None) -> None:
