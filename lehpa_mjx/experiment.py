@@ -28,7 +28,6 @@ import jax
 
 from lehpa_mjx.infra import cli, timeline
 from lehpa_mjx import training
-from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
 timeline.mark_startup("imported")
@@ -82,7 +81,7 @@ def main(argv=None):
         summary = training.run(config, args.out, name=name, progress=args.progress, command=command)
     except KeyboardInterrupt:  # Ctrl-C once training runs is handled inside the loop
         cli.exit_interrupted_before_training()
-    except selection.NothingToExport as stop:
+    except training.NothingToExport as stop:
         print(f"{stop} (log: {args.out / 'log.csv'})", file=sys.stderr)
         return 130 if stop.stopped_by.startswith("interrupted") else 1
     sel = summary["selected"]["global_ratio"]

@@ -29,7 +29,6 @@ import jax
 
 from lehpa_mjx.infra import cli
 from lehpa_mjx import training
-from lehpa_mjx.eval import selection
 from lehpa_mjx.sim import constants
 
 
@@ -118,7 +117,7 @@ def main(argv=None):
         )
     except KeyboardInterrupt:
         cli.exit_interrupted_before_training()
-    except selection.NothingToExport as stop:
+    except training.NothingToExport as stop:
         print(f"{stop}; continue with: make train RESUME={run_dir}", file=sys.stderr)
         return 130 if stop.stopped_by.startswith("interrupted") else 1
     _print_summary(summary)

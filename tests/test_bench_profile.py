@@ -1,11 +1,11 @@
-"""lehpa_mjx.bench_profile: a stage is timed inside its loop (not dropped, not hoisted),
+"""lehpa_mjx.bench.profile: a stage is timed inside its loop (not dropped, not hoisted),
 and the loop body's kernels are counted from the optimized HLO."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lehpa_mjx import bench_profile
+from lehpa_mjx.bench import profile as bench_profile
 
 
 def _loop(unroll):

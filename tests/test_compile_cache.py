@@ -117,12 +117,12 @@ class _Stop(Exception):
 def test_a_policy_sweep_is_keyed_by_its_export_manifest(monkeypatch):
     """eval keys a policy's sweep by the hash of its whole manifest; run_sweep keeps a
     policy's traced sweep only under such a key (no compile here: the first trace stops it)."""
-    from lehpa_mjx.eval import __main__ as eval_cli, protocol
+    from lehpa_mjx.eval import policies, protocol
     from lehpa_mjx.sim import constants
 
-    best = eval_cli.load_policy(str(constants.RESULTS_DIR / "best"))[1]["manifest_sha256"]
-    assert best == eval_cli.load_policy(str(constants.RESULTS_DIR / "best"))[1]["manifest_sha256"]
-    assert best != eval_cli.load_policy(str(constants.RESULTS_DIR / "robust"))[1]["manifest_sha256"]
+    best = policies.load_policy(str(constants.RESULTS_DIR / "best"))[1]["manifest_sha256"]
+    assert best == policies.load_policy(str(constants.RESULTS_DIR / "best"))[1]["manifest_sha256"]
+    assert best != policies.load_policy(str(constants.RESULTS_DIR / "robust"))[1]["manifest_sha256"]
     keys = []
 
     def first_trace(fn, *args, name, key, donate=False):

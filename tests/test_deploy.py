@@ -1,6 +1,6 @@
 """The deployment kit of every export: policy.onnx (ONNX Runtime) and policy.h (the system's
 C compiler) give the numpy reader's actions; contract.json alone gives the env's torques;
-the closed loop on C MuJoCo (lehpa_mjx.sim2sim) follows MJX's per-substep forces;
+the closed loop on C MuJoCo (lehpa_mjx.eval.sim2sim) follows MJX's per-substep forces;
 --regenerate rewrites the derived files without changing an action; the committed
 exports carry the kit and their policy.jax runs on this jax."""
 
@@ -17,7 +17,8 @@ import onnx
 import pytest
 
 from lehpa_mjx.infra import cli
-from lehpa_mjx import env as env_lib, export, policy_numpy, sim2sim
+from lehpa_mjx import env as env_lib, export, policy_numpy
+from lehpa_mjx.eval import sim2sim
 from lehpa_mjx.deploy import bundle, c_source, contract as contract_lib, onnx_graph
 from lehpa_mjx.sim import constants
 from lehpa_mjx.td3 import learner

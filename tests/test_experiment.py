@@ -1,4 +1,4 @@
-"""The paper's evaluation during training (lehpa_mjx.eval.selection): the goals' logic by
+"""The paper's evaluation during training (lehpa_mjx.training.evaluation): the goals' logic by
 hand, the selection through a checkpoint, and a tiny two-seed run of lehpa_mjx.training
 end to end (the loop's resume: test_training.py)."""
 
@@ -15,7 +15,7 @@ import pytest
 from lehpa_mjx.infra import background, tensorboard_log
 from lehpa_mjx import env as env_lib, policy_numpy, training
 from lehpa_mjx.infra import timeline as timeline_lib
-from lehpa_mjx.eval import selection
+from lehpa_mjx.training import evaluation as selection
 from lehpa_mjx.sim import constants
 
 N_SPEEDS, N_HEI = len(constants.EVAL_SPEEDS_KMH), len(constants.HEI_COMPONENTS)
@@ -182,24 +182,24 @@ def test_the_selection_survives_a_checkpoint(tmp_path):
 
     def evaluation_with_log():
         ev = selection.PaperEvaluation(env, config, "x")
-        ev.baseline = concurrent.futures.Future()
-        ev.baseline.set_result(baseline)
-        ev.open_log(tmp_path, lambda: 7.0, None, tensorboard_log.ScalarLog(tmp_path))
+        ev.sweeps.baseline = concurrent.futures.Future()
+        ev.sweeps.baseline.set_result(baseline)
+        ev.open(tmp_path, lambda: 7.0, None, tensorboard_log.ScalarLog(tmp_path))
         return ev
 
     ev = evaluation_with_log()
     no_stop = np.zeros(N_SPEEDS, bool)
     for scale, ratios, steps in ((1.0, (0.6, 0.9), 16), (2.0, (0.7, 0.4), 32)):
         evals = [selection.evaluation(r * passive, passive, no_stop) for r in ratios]
-        ev._record(selection._policy_params(params(scale)), evals, steps, 7.0)
-    host = json.loads(json.dumps(ev.host_state()))  # as the checkpoint's JSON item stores it
+        ev.selection.record(training.policy_params(params(scale)), evals, steps, 7.0)
+    host, selected = ev.checkpoint(params(3.0))
     restored = selection.PaperEvaluation(env, config, "x")
-    restored.restore(host, ev.selected_tree(params(3.0)))
+    restored.restore(json.loads(json.dumps(host)), selected)  # as the checkpoint's JSON item stores it
     for k, (ratio, steps, scale) in enumerate(((0.6, 16, 1.0), (0.4, 32, 2.0))):
-        snap = restored.selected[k]
+        snap = restored.selection.selected[k]
         assert snap.evaluation.global_ratio == pytest.approx(ratio) and snap.env_steps == steps
         np.testing.assert_array_equal(snap.params["actor"]["w"], scale * np.ones(3))
-    assert restored.first_paper_target == [(7.0, 16), (7.0, 32)]
+    assert restored.selection.first_paper_target == [(7.0, 16), (7.0, 32)]
     np.testing.assert_array_equal(restored.passive_and_oracle()[0], passive)
     assert restored.passive_and_oracle()[1].global_ratio == pytest.approx(0.5)
 
@@ -231,19 +231,19 @@ def test_host_and_device_evaluations_agree(tmp_path):
     results = {}
     for where in ("host", "device"):
         ev = selection.PaperEvaluation(env, config.with_run(eval_on=where), "x")
-        assert ev.on_host == (where == "host")
-        ev.baseline = concurrent.futures.Future()
-        ev.baseline.set_result((passive, passive, np.zeros(N_SPEEDS, bool)))
-        ev.compiled = background.in_background(lambda: ev.trace(programs.abstract_state).compile())
+        assert ev.sweeps.on_host == (where == "host")
+        ev.sweeps.baseline = concurrent.futures.Future()
+        ev.sweeps.baseline.set_result((passive, passive, np.zeros(N_SPEEDS, bool)))
+        ev.sweeps.compiled = background.in_background(lambda: ev.sweeps.trace(programs.abstract_state).compile())
         marks = timeline_lib.Timeline()
         (tmp_path / where).mkdir()
-        ev.open_log(tmp_path / where, lambda: 7.0, None, tensorboard_log.ScalarLog(tmp_path / where), marks)
+        ev.open(tmp_path / where, lambda: 7.0, None, tensorboard_log.ScalarLog(tmp_path / where), marks)
         ev.start(state, 16)
         assert len(ev._pending) == (1 if where == "host" else 0)
         ev.collect(wait=True)
         assert not ev._pending and [e["event"] for e in marks.events] == ["evaluation"]
         assert marks.events[0]["env_steps"] == 16
-        results[where] = ev.latest
+        results[where] = ev.selection.latest
         assert [int(r["env_steps"]) for r in _rows(tmp_path / where / "curve.csv")] == [16, 16]
     for host, device in zip(results["host"], results["device"]):
         np.testing.assert_allclose(host.rms, device.rms, rtol=5e-4)  # 1.2e-4 seen: rounding
@@ -284,8 +284,9 @@ def test_time_based_evaluations_wait_for_the_sweep_and_chunk_based_ones_do_not()
     by_time = types.SimpleNamespace(eval_every_chunks=0, eval_every_s=10.0)
     by_chunks = types.SimpleNamespace(eval_every_chunks=2, eval_every_s=0.0)
     compiled, baseline = concurrent.futures.Future(), concurrent.futures.Future()
-    evaluation = types.SimpleNamespace(last_wall=-math.inf, compiled=compiled, baseline=baseline, _pending=[])
-    evaluation._ready = lambda: selection.PaperEvaluation._ready(evaluation)
+    sweeps = types.SimpleNamespace(compiled=compiled, baseline=baseline)
+    sweeps.ready = lambda: selection.Sweeps.ready(sweeps)
+    evaluation = types.SimpleNamespace(last_wall=-math.inf, sweeps=sweeps, _pending=[])
     due = lambda chunks, wall, run: selection.PaperEvaluation.due(evaluation, chunks, wall, run)
     compiled.set_result("sweep")
     assert not due(1, 50.0, by_time)  # the baseline is still running

@@ -16,7 +16,7 @@ import pytest
 from lehpa_mjx.infra import cli
 from lehpa_mjx import export, policy_numpy
 from lehpa_mjx.sim import constants
-from lehpa_mjx.eval import __main__ as eval_cli
+from lehpa_mjx.eval import policies
 from lehpa_mjx.td3 import networks as td3_networks
 from lehpa_mjx.td3 import checkpoint, learner
 
@@ -296,7 +296,7 @@ def _edit_manifest(src, dst, edit, rehash=False):
 
 
 def _loaders():
-    return (export.load_flat, export.load_jax, export.load_jnp, lambda d: eval_cli.load_policy(str(d)))
+    return (export.load_flat, export.load_jax, export.load_jnp, lambda d: policies.load_policy(str(d)))
 
 
 @pytest.mark.parametrize(
@@ -393,7 +393,7 @@ def test_committed_best_loads_here_as_the_eval_loads_it():
     manifest = policy_numpy.read_manifest(best)
     for name in ("best_cpu", "paper"):  # every committed export carries the field hashes (format 2 on)
         assert policy_numpy.read_manifest(constants.RESULTS_DIR / name)["format_version"] >= 2
-    eval_fn, identity, _ = eval_cli.load_policy(str(best))
+    eval_fn, identity, _ = policies.load_policy(str(best))
     assert identity["sha256"] == manifest["sha256"]
     flat = export.load_flat(best)
     jax_policy = export.load_jax(best)

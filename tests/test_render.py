@@ -7,6 +7,7 @@ import pytest
 
 from lehpa_mjx.infra import cli
 from lehpa_mjx import render
+from lehpa_mjx.rendering import rollout, scene, video as video_lib
 from lehpa_mjx.sim import constants, physics
 
 WIDTH, HEIGHT = 192, 96
@@ -19,8 +20,8 @@ def model():
 
 @pytest.fixture(scope="module")
 def video(model):
-    config = render.RenderConfig(width_px=WIDTH, height_px=HEIGHT)
-    return render.render(
+    config = scene.RenderConfig(width_px=WIDTH, height_px=HEIGHT)
+    return video_lib.render(
         "oracle",
         compare="passive",
         speed_kmh=4.2,
@@ -34,9 +35,9 @@ def video(model):
 
 @pytest.fixture(scope="module")
 def painter(model):
-    config = render.RenderConfig(width_px=WIDTH, height_px=HEIGHT * 2)
-    p = render.Painter(
-        render.render_model(model.wearer, model.exo_design, config), config, WIDTH, delta=np.full(11, 100.0)
+    config = scene.RenderConfig(width_px=WIDTH, height_px=HEIGHT * 2)
+    p = scene.Painter(
+        scene.render_model(model.wearer, model.exo_design, config), config, WIDTH, delta=np.full(11, 100.0)
     )
     yield p
     p.close()
@@ -62,15 +63,15 @@ def test_running_lambda(video):
     rng = np.random.default_rng(0)
     passive = rng.normal(size=(50, 11))
     # Half the passive force everywhere: every ratio 0.5, and sum_i w_i sum_j k_ij = 1.
-    lam = render.running_global_ratio(0.5 * passive, passive, start=10, at=[10, 30, 49])
+    lam = rollout.running_global_ratio(0.5 * passive, passive, start=10, at=[10, 30, 49])
     np.testing.assert_allclose(lam, 0.5, rtol=1e-6)
-    assert np.isnan(render.running_global_ratio(passive, np.zeros((50, 11)), 0, [5]))[0]
+    assert np.isnan(rollout.running_global_ratio(passive, np.zeros((50, 11)), 0, [5]))[0]
 
 
 def test_arrows_only_where_a_force_is_nonzero(painter, model):
     pose = _standing(painter)
     n = model.n_contact
-    zero = render.FrameForces(np.zeros(11), np.zeros(n), np.zeros(n), np.zeros(n))
+    zero = scene.FrameForces(np.zeros(11), np.zeros(n), np.zeros(n), np.zeros(n))
     bare = painter.frame(*pose)
     np.testing.assert_array_equal(painter.frame(*pose, forces=zero), bare)
     hei = np.zeros(11)
@@ -89,23 +90,23 @@ def test_arrows_only_where_a_force_is_nonzero(painter, model):
 
 def test_arrow_length_matches_its_force(painter):
     """An arrow drawn by `Painter` is as long as a capsule between the same points
-    (pins render.ARROW_DRAWN_FRACTION to this MuJoCo's renderer)."""
+    (pins scene.ARROW_DRAWN_FRACTION to this MuJoCo's renderer)."""
     import mujoco
 
     spans = {}
     for kind in (mujoco.mjtGeom.mjGEOM_ARROW, mujoco.mjtGeom.mjGEOM_CAPSULE):
         painter.renderer.update_scene(painter.data, painter.camera)
-        scene = painter.renderer.scene
-        scene.ngeom = 0  # this geom alone
+        mjv_scene = painter.renderer.scene
+        mjv_scene.ngeom = 0  # this geom alone
         start, length = np.array([painter.camera.lookat[0], -0.5, 0.3]), np.array([0.0, 0.0, 1.0])
         if kind == mujoco.mjtGeom.mjGEOM_ARROW:  # as Painter.frame draws it
-            length = length / render.ARROW_DRAWN_FRACTION
-        geom = scene.geoms[0]
+            length = length / scene.ARROW_DRAWN_FRACTION
+        geom = mjv_scene.geoms[0]
         mujoco.mjv_initGeom(
             geom, kind, np.zeros(3), np.zeros(3), np.eye(3).reshape(-1), np.array([0, 0, 1, 1], np.float32)
         )
         mujoco.mjv_connector(geom, kind, 0.01, start, start + length)
-        scene.ngeom = 1
+        mjv_scene.ngeom = 1
         image = painter.renderer.render().astype(int)
         rows = np.flatnonzero(((image[..., 2] > 100) & (image[..., 0] < 80)).any(axis=1))
         spans[kind] = rows.max() - rows.min()
@@ -117,13 +118,13 @@ def test_gif_and_mp4_read_back(video, tmp_path):
     from PIL import Image
     import imageio_ffmpeg
 
-    gif = render.write_video(tmp_path / "pair.gif", video.frames, video.interval_s)
+    gif = video_lib.write_video(tmp_path / "pair.gif", video.frames, video.interval_s)
     with Image.open(gif) as im:
         assert im.n_frames == len(video.frames) and im.size == (WIDTH, HEIGHT)
         assert im.info["duration"] == 30
         im.seek(1)
         assert np.asarray(im.convert("RGB")).std() > 20
-    mp4 = render.write_video(tmp_path / "pair.mp4", video.frames, video.interval_s)
+    mp4 = video_lib.write_video(tmp_path / "pair.mp4", video.frames, video.interval_s)
     reader = imageio_ffmpeg.read_frames(str(mp4))
     meta = reader.__next__()
     frames = list(reader)
@@ -138,6 +139,6 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert cli.run(render.main, ["--policy", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.gif")]) == 2
     assert "no such file or directory" in capsys.readouterr().err
     with pytest.raises(ValueError, match="multiple of 4"):
-        render.RenderConfig(width_px=100 + 2)
+        scene.RenderConfig(width_px=100 + 2)
     with pytest.raises(ValueError, match="other than passive"):
-        render.render("passive", compare="passive")
+        video_lib.render("passive", compare="passive")

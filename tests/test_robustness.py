@@ -1,4 +1,4 @@
-"""The robustness suite (lehpa_mjx.robustness): its conditions move one factor each to
+"""The robustness suite (lehpa_mjx.eval.robustness): its conditions move one factor each to
 the ends of its range, random draws are reproducible, and the metrics are the paper's
 (passive mode scores 1, a policy at 0.4 x the passive RMS scores 0.4, by hand).
 
@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from lehpa_mjx import robustness
+from lehpa_mjx.eval import robustness
 from lehpa_mjx.sim import constants, randomize
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from lehpa_mjx.infra import cli
 from lehpa_mjx import subject as subject_cli
+from lehpa_mjx.sim import subject_import
 from lehpa_mjx.eval import __main__ as eval_cli
 from lehpa_mjx.sim import constants, gait, opensim, stride as stride_lib, subject as subject_lib
 
@@ -191,7 +192,7 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, case
     assert not (tmp_path / "out").exists() and not any(p.name.startswith(".") for p in tmp_path.iterdir())
 
 
-QUICK = subject_cli.ImportSettings(
+QUICK = subject_import.ImportSettings(
     reconcile_iterations=1,
     reconcile_evaluations=4,
     reconcile_phases=100,
@@ -205,7 +206,7 @@ def test_import_validate_and_eval_round_trip(tmp_path):
     """A shared trial through import (a short fit), validation and a one-cycle eval of the
     committed best on it; the folder's hashes catch an edit."""
     out = tmp_path / "opencap_subject4"
-    walker = subject_cli.import_subject(
+    walker = subject_import.import_subject(
         IK, GRF, MASS_KG, HEIGHT_M, out, name="s4", log=lambda line: None, settings=QUICK
     )
     record = json.loads((out / subject_lib.SUBJECT_FILE).read_text())

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lehpa_mjx import validate
+from lehpa_mjx.sim import fidelity
 from lehpa_mjx.sim import constants, physics, subject as subject_lib, validation
 
 jax.config.update("jax_debug_key_reuse", True)
@@ -64,7 +64,7 @@ def test_geometry_allows_double_support(model, natural):
     pose)."""
     period, info = natural
     simulated = validation.simulated_sole_heights(model, info, period, CYCLES)
-    check = validate.geometry_check(subject_lib.default(), simulated)
+    check = fidelity.geometry_check(subject_lib.default(), simulated)
     assert check["simulated_max_gap_m"] < validation.ALL_BOUNDS["double_support_height_gap_m"]
     assert check["kinematic_max_gap_m"] < 0.02
 

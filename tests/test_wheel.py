@@ -39,6 +39,8 @@ def installed(tmp_path_factory):
     names = zipfile.ZipFile(wheel).namelist()
     assert "lehpa_mjx/sim/physics.py" in names and "lehpa_mjx/sim/models/scene.xml" in names
     assert "lehpa_mjx/physics.py" not in names and not [n for n in names if n.startswith("lehpa_mjx/models/")]
+    packages = [p.parent.relative_to(REPO_DIR).as_posix() for p in (REPO_DIR / "lehpa_mjx").rglob("__init__.py")]
+    assert not [p for p in packages if f"{p}/__init__.py" not in names]  # pyproject.toml lists every one
     _run(
         [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site), str(wheel)],
         cwd=wheels,
@@ -56,6 +58,7 @@ def test_wheel_ships_its_data_and_runs_outside_the_checkout(installed, tmp_path)
         [
             sys.executable,
             "-c",
+            "from lehpa_mjx.infra import runtime; runtime.configure(); "  # quiet, as a command is
             "import lehpa_mjx.sim.constants as c, lehpa_mjx.env as e; print(c.__file__, "
             "c.MODELS_DIR, c.CONFIGS_DIR, c.IN_CHECKOUT, e.load_delta('measured')[0])",
         ],

@@ -9,6 +9,11 @@ updates (and target updates). Prints JSON: flops of each and of one iteration's 
 
 import json
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 import jax.numpy as jnp
 

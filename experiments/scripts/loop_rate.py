@@ -8,6 +8,11 @@ import statistics
 import sys
 import time
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import jax
 
 from lehpa_mjx import env as env_lib

@@ -13,6 +13,11 @@ import os
 import sys
 import time
 
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
 import numpy as np
 
 from lehpa_mjx import env as env_lib

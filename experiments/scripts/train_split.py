@@ -9,8 +9,12 @@ one process, in turn; the slope over K is one update's time, the intercept the e
 import json
 import sys
 
-from lehpa_mjx import bench
-from lehpa_mjx import bench_train
+from lehpa_mjx.infra import runtime
+
+if __name__ == "__main__":  # before jax and mujoco load: their flags, GL backend and logging
+    runtime.configure()
+
+from lehpa_mjx.bench import timing, train as bench_train
 
 ENVS = 16384
 
@@ -25,7 +29,7 @@ def main(out_path: str):
     ms = {r["grad_updates_per_step"]: r["iteration_ms"] for r in rows}  # the last K = 16 kept
     update_ms = (ms[16] - ms[1]) / 15
     summary = {
-        "device": bench.device_description(),
+        "device": timing.device_description(),
         "num_envs": ENVS,
         "rows": rows,
         "update_ms": update_ms,

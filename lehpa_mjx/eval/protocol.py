@@ -254,7 +254,7 @@ def make_policy_speed(
     measured, alive_window) -> (rms (11,), terminated ()), inputs)`, with `inputs` the
     SpeedInputs of every speed stacked (n_speeds, ...). Every speed runs the slowest one's
     steps, as the sweep does, so one compile serves all five, and they can run side by
-    side on separate threads of a CPU (selection's evaluations beside training)."""
+    side on separate threads of a CPU (the evaluations beside training, lehpa_mjx.training.evaluation)."""
     pd_env, plan, inputs = _speed_plan(env_config, speeds_kmh, cycles, warmup_cycles, model)
 
     def speed(params, period_s, measured, alive_window):

@@ -1,4 +1,5 @@
-"""Writes an evaluation summary (from `metrics.summarise`) as report.json, table.md and figures.
+"""Writes an evaluation summary (from `metrics.summarise`) as report.json, table.md and figures;
+`evaluate` runs the sweep of a controller and writes its report (`python -m lehpa_mjx.eval`).
 
 Figures follow the paper: per-interface RMS bars (Figs 8-10), ratios per speed
 (Fig. 11); plus HEI forces and joint angles over a gait cycle. Matplotlib is
@@ -8,11 +9,13 @@ used through `matplotlib.figure.Figure` (Agg canvas), never pyplot state.
 import json
 import math
 import pathlib
+import time
 
+import jax
 import numpy as np
 
 from lehpa_mjx.sim import constants
-from lehpa_mjx.eval import metrics
+from lehpa_mjx.eval import metrics, protocol
 
 TERMINATED_MARK = "✗"  # marks a speed at which the controller's episode ended early
 PASSIVE_COLOR = "tab:gray"
@@ -328,3 +331,56 @@ def write_report(out_dir, summary):
         paths[file_name] = plot_rms_interface(out_dir / file_name, summary, interface, title)
     paths["ratios.png"] = plot_ratios(out_dir / "ratios.png", summary)
     return paths
+
+
+def evaluate(out_dir, policy_fn, identity, env_config, *, speeds_kmh, cycles: int, under_test: int, walker, note=""):
+    """The sweep (lehpa_mjx.eval.protocol) of the controller under test (0 passive mode, 1 the
+    oracle, 2 `policy_fn`, named by `identity`) on `walker`, against passive mode and the
+    oracle: report.json, table.md and the figures into out_dir (`note`: the report's subject_note);
+    returns the summary."""
+    start = time.time()
+    result = protocol.run_sweep(
+        policy_fn,
+        env_config,
+        tuple(speeds_kmh),
+        cycles,
+        progress=True,
+        policy_key=identity.get("manifest_sha256"),
+    )
+    elapsed = time.time() - start
+
+    summary = metrics.summarise(
+        result.rms[under_test],
+        result.rms[0],
+        terminated=result.terminated[under_test].tolist(),
+        speeds_kmh=tuple(speeds_kmh),
+        policy=identity,
+        config={"env": env_config.to_dict(), "cycles": cycles, "warmup_cycles": 1},
+    )
+    summary["oracle_global_ratio"] = float(
+        metrics.global_ratio(
+            dict(
+                zip(
+                    constants.HEI_COMPONENTS,
+                    metrics.weighted_ratio(metrics.normalised_ratio(result.rms[1], result.rms[0]).T),
+                )
+            )
+        )
+    )
+    summary["subject"] = walker.identity()
+    summary["subject_note"] = note
+    summary["wall_clock_s"] = elapsed
+    summary["device"] = jax.devices()[0].device_kind
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_report(out_dir, summary)
+
+    nominal = protocol.nominal_speed_index(speeds_kmh)
+    forces = {}
+    for k, name in enumerate(result.controllers):
+        phase, forces[name] = protocol.fold_cycle(result, nominal, result.hei[k, nominal])
+    plot_hei_over_cycle(out_dir / "hei_over_cycle.png", phase, forces)
+    phase, exo = protocol.fold_cycle(result, nominal, result.exo_angles[under_test, nominal])
+    _, human = protocol.fold_cycle(result, nominal, result.human_angles[nominal])
+    plot_joint_angles_over_cycle(out_dir / "joint_angles_over_cycle.png", phase, exo, human, constants.ACTION_JOINTS)
+    return summary

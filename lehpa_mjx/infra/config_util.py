@@ -1,7 +1,11 @@
-"""Shared helpers for the frozen config dataclasses (env, td3, run)."""
+"""Shared helpers for the frozen config dataclasses (env, td3, run, randomisation)."""
 
 import dataclasses
-from typing import Any, Mapping
+import typing
+from typing import Any, Callable, Mapping, Optional
+
+# A field of these types needs no rule: any value of its type is valid.
+_ANY_OF_TYPE = {bool: "a bool", str: "a string"}
 
 
 def strict_from_dict(cls, values: Mapping[str, Any]):
@@ -15,15 +19,34 @@ def strict_from_dict(cls, values: Mapping[str, Any]):
     return cls(**values)
 
 
-def check_fields(config, rules: Mapping[str, tuple]) -> None:
+def _checked_type(annotation) -> Optional[type]:
+    """The type a field is checked against: bool, int, float, str, or tuple (for
+    tuple[int, ...]); None for any other annotation (Optional[...], a bare tuple of pairs, a
+    config), which the class checks itself."""
+    if annotation in (bool, int, float, str):
+        return annotation
+    if typing.get_origin(annotation) is tuple and typing.get_args(annotation) == (int, Ellipsis):
+        return tuple
+    return None
+
+
+def check_fields(config, rules: Optional[Mapping[str, tuple[Callable[[Any], bool], str]]] = None) -> None:
     """Validates and normalises the fields of a frozen dataclass in place (__post_init__).
 
-    `rules`: field -> (type, check, what a valid value is). An int is accepted for a
-    float field and stored as a float, a list for a tuple field (of ints) and stored as a
-    tuple; a bool is never an int or float. A bad value is a ValueError naming the field.
+    Each field annotated bool, int, float, str or tuple[int, ...] must hold that type (the
+    dataclass's own annotation: `dataclasses.fields`), and pass its rule, where `rules` has
+    one: field -> (check, what a valid value is); a number or tuple field must have one. An
+    int is accepted for a float field and
+    stored as a float, a list for a tuple field and stored as a tuple; a bool is never an
+    int or float. A bad value is a ValueError naming the field.
     """
     cls = type(config).__name__
-    for name, (kind, ok, meaning) in rules.items():
+    rules = rules or {}
+    checked = {f.name: kind for f in dataclasses.fields(config) if (kind := _checked_type(f.type)) is not None}
+    unruled = {n for n, kind in checked.items() if kind not in _ANY_OF_TYPE} - set(rules)
+    assert set(rules) <= set(checked) and not unruled, f"{cls}: rules {sorted(rules)} for fields {sorted(checked)}"
+    for name, kind in checked.items():
+        ok, meaning = rules.get(name, (lambda v: True, _ANY_OF_TYPE.get(kind, "")))
         value = getattr(config, name)
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)

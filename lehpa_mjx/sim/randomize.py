@@ -150,15 +150,15 @@ _RANGE_LIMITS = {
     "action_latency_s": (0.0, 0.04),
 }
 _nonneg = lambda v: 0 <= v < math.inf
-_RULES = {  # the scalar fields (the ranges are checked in __post_init__)
-    "wearer_pool_size": (int, lambda v: v >= 1, "an int >= 1"),
-    "wearer_pool_seed": (int, lambda v: True, "an int"),
-    "angle_offset_rad": (float, lambda v: 0 <= v <= 0.2, "a float in [0, 0.2] rad"),
-    "period_jitter": (float, lambda v: 0 <= v < 0.5, "a float in [0, 0.5)"),
-    "speed_change": (float, lambda v: 0 <= v < 0.9, "a float in [0, 0.9)"),
-    "cuff_offset_m": (float, lambda v: 0 <= v <= 0.05, "a float in [0, 0.05] m"),
+_RULES = {  # the scalar fields' (check, meaning); their types are the fields' own, the ranges' checked above
+    "wearer_pool_size": (lambda v: v >= 1, "an int >= 1"),
+    "wearer_pool_seed": (lambda v: True, "an int"),
+    "angle_offset_rad": (lambda v: 0 <= v <= 0.2, "a float in [0, 0.2] rad"),
+    "period_jitter": (lambda v: 0 <= v < 0.5, "a float in [0, 0.5)"),
+    "speed_change": (lambda v: 0 <= v < 0.9, "a float in [0, 0.9)"),
+    "cuff_offset_m": (lambda v: 0 <= v <= 0.05, "a float in [0, 0.05] m"),
     **{
-        name: (float, _nonneg, "a finite float >= 0")
+        name: (_nonneg, "a finite float >= 0")
         for name in (
             "angle_noise_rad",
             "rate_noise_rad_per_s",

@@ -2,7 +2,7 @@
 
 A checkpoint `checkpoints/<env_steps>/` (orbax) holds the items of `ITEMS`: `state`
 (the whole TrainState, every seed), optionally `selected` (each seed's best evaluated
-actor and normaliser, lehpa_mjx.eval.selection) and `host` (JSON: wall clock, the
+actor and normaliser, lehpa_mjx.training.evaluation) and `host` (JSON: wall clock, the
 evaluations the selection rests on). A corrupt or partial one is named, step and
 file, and a resume falls back to the newest that restores.
 """

@@ -88,27 +88,25 @@ def _positive(v):
     return v > 0
 
 
-_RULES = {  # field: (type, check, what a valid value is)
-    "num_envs": (int, _positive, "an int >= 1"),
-    "batch_size": (int, _positive, "an int >= 1"),
-    "buffer_capacity": (int, _positive, "an int >= 1"),
-    "actor_learning_rate": (float, lambda v: 0 < v < math.inf, "a finite float > 0"),
-    "critic_learning_rate": (float, lambda v: 0 < v < math.inf, "a finite float > 0"),
-    "gamma": (float, lambda v: 0 <= v < 1, "a float in [0, 1)"),
-    "tau": (float, lambda v: 0 < v <= 1, "a float in (0, 1]"),
-    "policy_delay": (int, _positive, "an int >= 1"),
-    "target_noise": (float, lambda v: 0 <= v < math.inf, "a finite float >= 0"),
-    "target_noise_clip": (float, lambda v: 0 <= v < math.inf, "a finite float >= 0"),
-    "exploration_noise": (float, lambda v: 0 <= v < math.inf, "a finite float >= 0"),
-    "grad_updates_per_step": (int, _positive, "an int >= 1"),
-    "warmup_steps": (int, lambda v: v >= 0, "an int >= 0"),
-    "actor_hidden": (tuple, lambda v: len(v) > 0 and min(v) > 0, "a non-empty tuple of ints >= 1"),
-    "critic_hidden": (tuple, lambda v: len(v) > 0 and min(v) > 0, "a non-empty tuple of ints >= 1"),
-    "action_scale": (float, lambda v: 0 < v < math.inf, "a finite float > 0"),
-    "normalize_observations": (bool, lambda v: True, "a bool"),
-    "mirror_actor": (bool, lambda v: True, "a bool"),
-    "data_shards": (int, _positive, "an int >= 1"),
-    "seed": (int, lambda v: v >= 0, "an int >= 0"),
+_RULES = {  # field: (check, what a valid value is); the types are the fields' own
+    "num_envs": (_positive, "an int >= 1"),
+    "batch_size": (_positive, "an int >= 1"),
+    "buffer_capacity": (_positive, "an int >= 1"),
+    "actor_learning_rate": (lambda v: 0 < v < math.inf, "a finite float > 0"),
+    "critic_learning_rate": (lambda v: 0 < v < math.inf, "a finite float > 0"),
+    "gamma": (lambda v: 0 <= v < 1, "a float in [0, 1)"),
+    "tau": (lambda v: 0 < v <= 1, "a float in (0, 1]"),
+    "policy_delay": (_positive, "an int >= 1"),
+    "target_noise": (lambda v: 0 <= v < math.inf, "a finite float >= 0"),
+    "target_noise_clip": (lambda v: 0 <= v < math.inf, "a finite float >= 0"),
+    "exploration_noise": (lambda v: 0 <= v < math.inf, "a finite float >= 0"),
+    "grad_updates_per_step": (_positive, "an int >= 1"),
+    "warmup_steps": (lambda v: v >= 0, "an int >= 0"),
+    "actor_hidden": (lambda v: len(v) > 0 and min(v) > 0, "a non-empty tuple of ints >= 1"),
+    "critic_hidden": (lambda v: len(v) > 0 and min(v) > 0, "a non-empty tuple of ints >= 1"),
+    "action_scale": (lambda v: 0 < v < math.inf, "a finite float > 0"),
+    "data_shards": (_positive, "an int >= 1"),
+    "seed": (lambda v: v >= 0, "an int >= 0"),
 }
 
 

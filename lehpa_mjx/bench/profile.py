@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 import jax
 import jax.numpy as jnp
 
-from lehpa_mjx import bench
+from lehpa_mjx.bench import timing
 from lehpa_mjx.sim import constants, physics
 
 EPS = 1e-20  # the feedback's weight: far below float32's resolution of any state
@@ -142,7 +142,7 @@ def profile(
     for mode in exo_dynamics_modes:
         rows += _profile_one(mode, num_envs, substeps, repeats, stages, unrolls)
     return {
-        "what": "time and kernels per physics substep, by stage (lehpa_mjx.bench_profile)",
+        "what": "time and kernels per physics substep, by stage (lehpa_mjx.bench.profile)",
         "num_envs": num_envs,
         "substeps": substeps,
         "results": rows,
@@ -167,7 +167,7 @@ def _profile_one(mode: str, num_envs: int, substeps: int, repeats: int, stages, 
         unroll = int(name.removeprefix("substep_unroll")) if name.startswith("substep_unroll") else 1
         kernels = {k: v / unroll for k, v in loop_body_kernels(compiled.as_text() or "").items()}
         jax.block_until_ready(compiled(*args))  # a first call outside the timing
-        us = bench._median_time(lambda: compiled(*args), repeats) / substeps * 1e6
+        us = timing.median_time(lambda: compiled(*args), repeats) / substeps * 1e6
         rows.append(
             {
                 "exo_dynamics": mode,
