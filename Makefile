@@ -27,13 +27,15 @@ test: lint
 test-all: lint
 	JAX_DEFAULT_MATMUL_PRECISION=highest $(PY) -m pytest -q -n 2 --dist loadfile -m ""
 
-# ruff (format check, then lint) and mypy, configured in pyproject.toml (also pre-commit hooks:
-# .pre-commit-config.yaml; `ruff format $(LINTED)` applies the format).
+# ruff (format check, then lint), mypy and import-linter's layer contract, configured in
+# pyproject.toml (ruff and mypy also pre-commit hooks: .pre-commit-config.yaml;
+# `ruff format $(LINTED)` applies the format).
 LINTED := lehpa_mjx tests experiments/scripts docs/hooks
 lint: $(STAMP)
 	$(PY) -m ruff format --check $(LINTED)
 	$(PY) -m ruff check $(LINTED)
 	$(PY) -m mypy
+	$(VENV)/bin/lint-imports
 
 # The docs site (mkdocs.yml) into site/; --strict: a broken link, anchor or repository path
 # fails the build, as in tests/test_docs.py.
