@@ -1,5 +1,4 @@
-"""Throughput of the whole jitted TD3 training iteration on the E2EDRL env
-(`python -m lehpa_mjx.bench train`, which calls `bench_train`).
+"""Throughput of the whole jitted TD3 training iteration on the E2EDRL env (`bench train`).
 
 One iteration = one env step of every env (80 physics substeps each), the replay
 insert, the resets of done envs and K gradient updates. Each env count compiles
