@@ -861,6 +861,7 @@ def rehash(directory) -> dict:
         source=old.get("source"),
         platforms=old.get("jax_platforms", DEFAULT_PLATFORMS),
         deploy=old.get("deploy"),
+        subject=old.get("subject"),
         extra={k: old[k] for k in ("created_utc", "versions", "regenerated_utc") if k in old},
     )
     if old["format_version"] in policy_numpy.SUPPORTED_FORMAT_VERSIONS:
