@@ -308,34 +308,69 @@ def test_td3_improves_over_random_warmup(model):
     assert sum(terminations(m) for m in late[-3:]) < terminations(warmup)
 
 
-@pytest.mark.slow  # 55 s on the CPU; test_brax_episode_wrapper_truncates_at_its_episode_length covers the Brax API
-def test_brax_ppo_runs_on_the_env(model):
+def test_a_step_keeps_the_metric_keys_it_was_given(jit_step, start):
+    """Brax's convention (its EvalWrapper adds metrics["reward"]): a key the env does not write
+    passes through a step unchanged, so a wrapper's state tree stays the same."""
+    given = start.replace(metrics={**start.metrics, "reward": jnp.float32(7.0)})
+    after = jit_step(given, jnp.zeros(4))
+    assert set(after.metrics) == set(given.metrics)
+    assert float(after.metrics["reward"]) == 7.0
+    assert float(after.metrics["termination"]) in (0.0, 1.0)
+
+
+@pytest.mark.slow  # 70 s on the CPU; test_a_step_keeps_the_metric_keys_it_was_given covers what they need
+def test_brax_ppo_and_sac_run_with_evaluations_on(model):
+    """Brax's agents at their evaluation settings (PPO's run_evals=True; SAC evaluates always),
+    tiny: the evaluator's wrapped state keeps its tree from step to step."""
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac
 
-    env, episode_length = env_lib.brax_training_env(env_lib.EnvConfig(), model)
-    assert episode_length == 125 and not env.config.time_limit and env.config.normalized_actions
-    progress = []
-    make_policy, params, metrics = ppo.train(
-        environment=env,
-        num_timesteps=64,
-        episode_length=6,
-        num_envs=4,
-        unroll_length=4,
-        batch_size=4,
-        num_minibatches=2,
-        num_updates_per_batch=1,
-        num_evals=1,
-        run_evals=False,
-        network_factory=functools.partial(
-            ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,)
+    env, episode_length = env_lib.brax_training_env(env_lib.EnvConfig(substeps_per_step=8, horizon_s=0.32), model)
+    assert not env.config.time_limit and env.config.normalized_actions
+    runs = {
+        "ppo": lambda progress_fn: ppo.train(
+            environment=env,
+            num_timesteps=64,
+            episode_length=4,
+            num_envs=4,
+            unroll_length=4,
+            batch_size=4,
+            num_minibatches=2,
+            num_updates_per_batch=1,
+            num_evals=2,
+            num_eval_envs=2,
+            run_evals=True,
+            network_factory=functools.partial(
+                ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,)
+            ),
+            progress_fn=progress_fn,
+            seed=0,
         ),
-        progress_fn=lambda step, m: progress.append((step, m)),
-        seed=0,
-    )
-    assert progress and progress[-1][0] >= 64
-    for v in jax.tree.leaves(params):
-        assert np.all(np.isfinite(np.asarray(v)))
+        "sac": lambda progress_fn: sac.train(
+            environment=env,
+            num_timesteps=64,
+            episode_length=4,
+            num_envs=4,
+            batch_size=4,
+            min_replay_size=8,
+            max_replay_size=64,
+            grad_updates_per_step=1,
+            num_evals=2,
+            num_eval_envs=2,
+            network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=(8,)),
+            progress_fn=progress_fn,
+            seed=0,
+        ),
+    }
+    for name, train in runs.items():
+        progress = []
+        _, params, _ = train(lambda step, m: progress.append((step, m)))
+        assert [step for step, _ in progress] == [0, 64], name
+        assert all(np.isfinite(float(m["eval/episode_reward"])) for _, m in progress), name
+        for v in jax.tree.leaves(params):
+            assert np.all(np.isfinite(np.asarray(v))), name
 
 
 def test_brax_episode_wrapper_truncates_at_its_episode_length(model):

@@ -246,7 +246,7 @@ class ExoEnv(brax_base.Env):
             obs=obs,
             reward=_f32(r),
             done=_f32(terminated | truncated),
-            metrics=self._get_metrics(model, run, hei, gap, finite, terminated),
+            metrics=self._get_metrics(state.metrics, model, run, hei, gap, finite, terminated),
             info=self._get_info(state.info, model, run, hei, extra, finite, truncated),
         )
 
@@ -354,11 +354,14 @@ class ExoEnv(brax_base.Env):
         truncated = (steps >= cfg.horizon_steps) & ~terminated if cfg.time_limit else jnp.zeros((), bool)
         return terminated, truncated
 
-    def _get_metrics(self, model, run: "_Substeps", hei, gap, finite, terminated) -> dict:
+    def _get_metrics(self, carried: dict, model, run: "_Substeps", hei, gap, finite, terminated) -> dict:
+        """The step's metrics over the `carried` ones of its input state: a key the env does not
+        write (e.g. the `reward` of Brax's EvalWrapper) passes through, as Brax's own envs keep it,
+        so that the state's tree stays the same from step to step."""
         metrics = dict(self._state_metrics(model, run.physics, hei, gap))
         metrics = {k: jnp.where(finite, v, 0.0) for k, v in metrics.items()}
         metrics.update(termination=_f32(terminated), nonfinite=_f32(~finite), max_abs_torque_nm=_f32(run.max_torque))
-        return metrics
+        return {**carried, **metrics}
 
     def _get_info(self, info, model, run: "_Substeps", hei, extra, finite, truncated) -> dict:
         """Brax's info: the truncation, the substeps' mean HEI^2 and what the config asks to record."""
